@@ -1,0 +1,433 @@
+"""The plant: the Panda in MuJoCo, built from the same URDF as the controller's model.
+
+`build_model` turns example-robot-data's URDF into an MJCF world: the arm's collision
+meshes, its coloured visual meshes (`meshes.py`), the hand kept as its own body behind a
+wrist force/torque site, the red marker ball at the tool tip Q, seven torque motors with
+the Panda's limits, and the world of `assets/scene.xml` (floor, lights, the contact
+surface, the eye-to-hand camera) posed from a `SceneConfig`.
+
+`Plant` owns the MjData: it steps the physics, applies the disturbance force, and reads
+the sensors in the conventions of the paper's notes:
+
+- F_e: the force the tool applies to the environment, world frame, from the wrist sensor
+  with the hand's weight and inertial force removed;
+- tau_e: the external joint torques acting on the robot (contacts and disturbances).
+
+Both describe the last completed physics step (MuJoCo computes sensors before it
+integrates), i.e. they are one tick (1 ms) old, like a real 1 kHz sensor.
+"""
+
+from __future__ import annotations
+
+import pathlib
+import warnings
+import xml.etree.ElementTree as ET
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+
+from .camera import MUJOCO_TO_VISION, PinholeCamera, look_at_rotation
+from .paths import ASSETS_DIR, panda_description_dir
+from .robot import (
+    ARM_JOINTS,
+    FINGER_JOINTS,
+    MARKER_RADIUS,
+    TOOL_OFFSET,
+    TORQUE_LIMITS,
+    PandaModel,
+)
+from .scene import ConfigError, SceneConfig
+
+CAMERA = "eth_camera"
+SURFACE = "surface"
+HAND = "panda_hand"
+MARKER = "marker"
+TOOL_SITE = "tool_tip"
+FT_SITE = "ft_sensor"
+HAND_COM_SITE = "hand_com"
+SURFACE_THICKNESS = 0.01  # [m]
+CONTACT_IMPEDANCE = 0.9  # MuJoCo solimp d, constant over the penetration
+ROBOT_CONTYPE, ROBOT_CONAFFINITY = 2, 1
+GROUP_WORLD, GROUP_MARKER, GROUP_VISUAL, GROUP_COLLISION = 0, 1, 2, 3
+REACH = 0.855  # [m] Panda's reach from the shoulder (joint 2) to the flange
+SHOULDER = np.array([0.0, 0.0, 0.333])  # [m] joint 2's axis point in the world
+VISUAL_LINKS = {f"link{i}": f"panda_link{i}" for i in range(8)} | {"hand": HAND}
+FINGERS = {"panda_leftfinger": 0.0, "panda_rightfinger": np.pi}  # finger mesh yaw [rad]
+
+
+def _urdf_for_mujoco(urdf: pathlib.Path) -> str:
+    """The URDF, readable by MuJoCo: absolute mesh paths, no visuals, fingers welded."""
+    root = ET.parse(urdf).getroot()
+    pkg_root = panda_description_dir()
+    for link in root.iter("link"):
+        for vis in link.findall("visual"):
+            link.remove(vis)
+        for mesh in link.iter("mesh"):
+            name = mesh.get("filename")
+            mesh.set("filename", str(pkg_root / "meshes" / "collision" / pathlib.Path(name).name))
+    for joint in root.iter("joint"):
+        if joint.get("name") in FINGER_JOINTS:  # locked closed, as in the Pinocchio model
+            joint.set("type", "fixed")
+    extra = ET.SubElement(root, "mujoco")
+    ET.SubElement(extra, "compiler", fusestatic="false", discardvisual="true",
+                  strippath="false", balanceinertia="false")
+    return ET.tostring(root, encoding="unicode")
+
+
+def _quat(R: np.ndarray) -> np.ndarray:
+    q = np.zeros(4)
+    mujoco.mju_mat2Quat(q, np.ascontiguousarray(R).ravel())
+    return q
+
+
+def contact_solref(stiffness: float, damping_ratio: float, effective_mass: float,
+                   timestep: float) -> tuple[float, float]:
+    """MuJoCo solref (timeconst, dampratio) giving a static contact stiffness [N/m].
+
+    With a constant impedance d, MuJoCo's soft contact under a steady load settles at
+    penetration r with force m_eff k d^2 / (1 - d) r, k = 1 / (d^2 tc^2 zeta^2), so
+    tc = sqrt(m_eff / (K (1 - d))) / zeta, m_eff being the tool's effective mass along
+    the surface normal.
+    """
+    d = CONTACT_IMPEDANCE
+    tc = np.sqrt(effective_mass / (stiffness * (1.0 - d))) / damping_ratio
+    if tc < 2.0 * timestep:
+        k_max = effective_mass / ((1.0 - d) * (2.0 * timestep * damping_ratio) ** 2)
+        raise ConfigError(f"surface.stiffness: {stiffness:g} N/m is too stiff for a "
+                          f"{timestep * 1e3:g} ms step; at most {k_max:.3g} N/m")
+    return float(tc), float(damping_ratio)
+
+
+def _quietly(action):
+    """Run `action`, silencing only MuJoCo's notice that the robot is attached without a name
+    prefix (deliberate: the robot keeps its URDF names). Other warnings pass through."""
+    previous = mujoco.get_mju_user_warning()
+    notice = "Attaching a spec with an empty prefix"
+
+    def on_warning(msg: str) -> None:
+        if notice not in msg:
+            warnings.warn(f"MuJoCo: {msg}", stacklevel=2)
+
+    mujoco.set_mju_user_warning(on_warning)
+    try:
+        with warnings.catch_warnings():
+            warnings.filterwarnings("ignore", message=notice)
+            return action()
+    finally:
+        mujoco.set_mju_user_warning(previous)
+
+
+@dataclass(frozen=True)
+class ModelInfo:
+    """Facts about the compiled world that other parts need."""
+
+    hand_mass: float  # [kg] hand subtree (hand, fingers, marker)
+    contact_effective_mass: float  # [kg] tool's effective mass along the normal at q0
+    solref: tuple[float, float]
+    mesh_triangles: int  # visual triangles in the robot
+
+
+def _tool_effective_mass(scene: SceneConfig) -> float:
+    robot = PandaModel()
+    t = robot.terms(scene.q0, np.zeros(7))
+    n = scene.surface.normal
+    return float(1.0 / (n @ t.J @ np.linalg.solve(t.M, t.J.T) @ n))
+
+
+def _add_visuals(robot: mujoco.MjSpec, mesh_fraction: float) -> int:
+    from .meshes import load_visual_meshes
+
+    meshes = load_visual_meshes(fraction=mesh_fraction)
+    triangles = 0
+    placements = [(VISUAL_LINKS[k], k, 0.0) for k in VISUAL_LINKS]
+    placements += [(body, "finger", yaw) for body, yaw in FINGERS.items()]
+    for body_name, key, yaw in placements:
+        body = robot.body(body_name)
+        for vm in meshes[key]:
+            mesh_name = f"{body_name}_{vm.name}"
+            robot.add_mesh(name=mesh_name, uservert=vm.vertices.ravel().tolist(),
+                           userface=vm.faces.ravel().tolist(),
+                           inertia=mujoco.mjtMeshInertia.mjMESH_INERTIA_SHELL)
+            body.add_geom(type=mujoco.mjtGeom.mjGEOM_MESH, meshname=mesh_name,
+                          rgba=list(vm.rgba), group=GROUP_VISUAL, contype=0, conaffinity=0,
+                          mass=0.0, quat=_quat(np.array([[np.cos(yaw), -np.sin(yaw), 0],
+                                                         [np.sin(yaw), np.cos(yaw), 0],
+                                                         [0, 0, 1.0]])))
+            triangles += len(vm.faces)
+    return triangles
+
+
+def build_model(scene: SceneConfig | None = None, mesh_fraction: float = 0.10,
+                visuals: bool = True) -> tuple[mujoco.MjModel, ModelInfo]:
+    """Compile the world for `scene`. `visuals=False` skips the visual meshes (tests)."""
+    scene = scene or SceneConfig()
+    robot = mujoco.MjSpec.from_string(_urdf_for_mujoco(PandaModel().urdf))
+    for j in robot.joints:  # the same rigid-body model as Pinocchio: no damping, no armature
+        j.damping = [0.0, 0.0, 0.0]
+        j.armature = 0.0
+        j.frictionloss = 0.0
+    for g in robot.geoms:
+        g.group, g.contype, g.conaffinity = GROUP_COLLISION, ROBOT_CONTYPE, ROBOT_CONAFFINITY
+        g.rgba = [0.5, 0.5, 0.5, 1.0]
+
+    # The hand subtree's mass and centre of mass, for the F/T compensation.
+    m0 = robot.compile()
+    d0 = mujoco.MjData(m0)
+    mujoco.mj_forward(m0, d0)
+    hid = m0.body(HAND).id
+    hand_mass = float(m0.body_subtreemass[hid])
+    R_hand = d0.xmat[hid].reshape(3, 3)
+    com_in_hand = R_hand.T @ (d0.subtree_com[hid] - d0.xpos[hid])
+
+    m_eff = _tool_effective_mass(scene)
+    solref = contact_solref(scene.surface.stiffness, scene.surface.damping_ratio, m_eff,
+                            m0.opt.timestep)
+    solimp = [CONTACT_IMPEDANCE, CONTACT_IMPEDANCE, 0.001, 0.5, 2.0]
+    mu = scene.surface.friction
+    condim = 3 if mu > 0 else 1
+
+    hand = robot.body(HAND)
+    hand.add_site(name=FT_SITE, pos=[0, 0, 0], size=[0.005, 0, 0], group=4)
+    hand.add_site(name=HAND_COM_SITE, pos=com_in_hand, size=[0.005, 0, 0], group=4)
+    hand.add_site(name=TOOL_SITE, pos=TOOL_OFFSET, size=[0.004, 0, 0], group=4)
+    hand.add_geom(name=MARKER, type=mujoco.mjtGeom.mjGEOM_SPHERE, size=[MARKER_RADIUS, 0, 0],
+                  pos=TOOL_OFFSET, rgba=[0.9, 0.02, 0.02, 1.0], group=GROUP_MARKER,
+                  contype=ROBOT_CONTYPE, conaffinity=ROBOT_CONAFFINITY, condim=1,
+                  friction=[0.0, 0.0, 0.0], solref=list(solref), solimp=solimp, mass=0.0)
+    robot.add_sensor(name="ft_force", type=mujoco.mjtSensor.mjSENS_FORCE,
+                     objtype=mujoco.mjtObj.mjOBJ_SITE, objname=FT_SITE)
+    robot.add_sensor(name="ft_torque", type=mujoco.mjtSensor.mjSENS_TORQUE,
+                     objtype=mujoco.mjtObj.mjOBJ_SITE, objname=FT_SITE)
+    robot.add_sensor(name="hand_acc", type=mujoco.mjtSensor.mjSENS_ACCELEROMETER,
+                     objtype=mujoco.mjtObj.mjOBJ_SITE, objname=HAND_COM_SITE)
+    for name, limit in zip(ARM_JOINTS, TORQUE_LIMITS, strict=True):
+        robot.add_actuator(name=name, target=name, trntype=mujoco.mjtTrn.mjTRN_JOINT,
+                           gaintype=mujoco.mjtGain.mjGAIN_FIXED, gainprm=[1.0] + [0.0] * 9,
+                           biastype=mujoco.mjtBias.mjBIAS_NONE,
+                           ctrlrange=[-limit, limit], ctrllimited=True)
+    triangles = _add_visuals(robot, mesh_fraction) if visuals else 0
+
+    world = mujoco.MjSpec.from_file(str(ASSETS_DIR / "scene.xml"))
+    _quietly(lambda: world.worldbody.add_frame().attach_body(robot.body("panda_link0"), "", ""))
+
+    surf = scene.surface
+    body = world.body(SURFACE)
+    body.pos, body.quat = list(surf.point), _quat(surf.rotation)
+    geom = world.geom(SURFACE)
+    geom.size = [surf.size[0] / 2, surf.size[1] / 2, SURFACE_THICKNESS / 2]
+    geom.pos = [0.0, 0.0, -SURFACE_THICKNESS / 2]
+    geom.solref, geom.solimp = list(solref), solimp
+    geom.friction = [mu, 0.005, 0.0001]
+    geom.condim = condim
+
+    cam = scene.camera
+    cRb = look_at_rotation(np.array(cam.position), np.array(cam.look_at))
+    cspec = world.camera(CAMERA)
+    cspec.pos = list(cam.position)
+    cspec.quat = _quat(cRb.T @ MUJOCO_TO_VISION)  # columns: right, up, back
+    cspec.fovy = cam.fovy_deg
+    world.visual.global_.offwidth = max(cam.width, 640)
+    world.visual.global_.offheight = max(cam.height, 480)
+
+    model = _quietly(world.compile)
+    return model, ModelInfo(hand_mass=hand_mass, contact_effective_mass=m_eff,
+                            solref=solref, mesh_triangles=triangles)
+
+
+class Plant:
+    """The simulated rig. One owner (one thread) at a time: it holds the only MjData."""
+
+    def __init__(self, scene: SceneConfig | None = None, mesh_fraction: float = 0.10,
+                 visuals: bool = True) -> None:
+        self.scene = scene or SceneConfig()
+        self.model, self.info = build_model(self.scene, mesh_fraction, visuals)
+        self.data = mujoco.MjData(self.model)
+        m = self.model
+        self.dt = float(m.opt.timestep)
+        self._hand = m.body(HAND).id
+        self._tool_site = m.site(TOOL_SITE).id
+        self._ft_site = m.site(FT_SITE).id
+        self._force_adr = m.sensor_adr[m.sensor("ft_force").id]
+        self._acc_adr = m.sensor_adr[m.sensor("hand_acc").id]
+        self._camera = m.camera(CAMERA).id
+        self._surface_geom = m.geom(SURFACE).id
+        self._marker_geom = m.geom(MARKER).id
+        self._robot_bodies = {m.body(f"panda_link{i}").id for i in range(8)}
+        self._robot_bodies |= {i for i in range(m.nbody)
+                               if m.body_rootid[i] == m.body("panda_link0").id}
+        self._disturbance: tuple[int, np.ndarray, np.ndarray] | None = None
+        self._renderer: mujoco.Renderer | None = None
+        self._scene_option = mujoco.MjvOption()
+        for g in range(6):
+            self._scene_option.geomgroup[g] = g in (GROUP_WORLD, GROUP_MARKER, GROUP_VISUAL)
+            self._scene_option.sitegroup[g] = 0
+        self.reset()
+
+    # -- state ---------------------------------------------------------------------------
+    def reset(self, q0: np.ndarray | None = None) -> None:
+        """Back to rest at q0 (default: the scene's), zero torques, no disturbance."""
+        q0 = self.scene.q0 if q0 is None else np.asarray(q0, float)
+        mujoco.mj_resetData(self.model, self.data)
+        self.data.qpos[:] = q0
+        self.set_disturbance(None)
+        mujoco.mj_forward(self.model, self.data)
+
+    @property
+    def time(self) -> float:
+        return float(self.data.time)
+
+    @property
+    def q(self) -> np.ndarray:
+        return self.data.qpos.copy()
+
+    @property
+    def dq(self) -> np.ndarray:
+        return self.data.qvel.copy()
+
+    def step(self, tau: np.ndarray) -> None:
+        """One physics step with joint torques `tau` [Nm] (the motors clip to the limits)."""
+        self.data.ctrl[:] = tau
+        self._apply_disturbance()
+        mujoco.mj_step(self.model, self.data)
+
+    # -- disturbance ---------------------------------------------------------------------
+    def set_disturbance(self, link: str | None, force: np.ndarray | None = None,
+                        point_in_link: np.ndarray | None = None) -> None:
+        """Apply `force` [N, world] at a point of `link` (default: its centre of mass).
+
+        The force is held until changed; `link=None` removes it. The point moves with the
+        link.
+        """
+        self.data.xfrc_applied[:] = 0.0
+        if link is None:
+            self._disturbance = None
+            return
+        try:
+            bid = self.model.body(link).id
+        except KeyError:
+            names = [self.model.body(i).name for i in sorted(self._robot_bodies)]
+            raise ValueError(f"unknown link {link!r}; valid: {names}") from None
+        if bid not in self._robot_bodies:
+            names = [self.model.body(i).name for i in sorted(self._robot_bodies)]
+            raise ValueError(f"{link!r} is not a robot link; valid: {names}")
+        f = np.asarray(force, float).reshape(3)
+        if not np.all(np.isfinite(f)):
+            raise ValueError(f"disturbance force must be finite, got {f}")
+        lever = (np.zeros(3) if point_in_link is None
+                 else np.asarray(point_in_link, float).reshape(3) - self.model.body_ipos[bid])
+        self._disturbance = (bid, f, lever)
+        self._apply_disturbance()
+
+    def _apply_disturbance(self) -> None:
+        """xfrc_applied acts at the body's centre of mass; a point elsewhere adds a moment."""
+        if self._disturbance is None:
+            return
+        bid, f, lever = self._disturbance
+        R = self.data.ximat[bid].reshape(3, 3)
+        self.data.xfrc_applied[bid, :3] = f
+        self.data.xfrc_applied[bid, 3:] = np.cross(R @ lever, f)
+
+    def disturbance(self) -> tuple[str, np.ndarray, np.ndarray] | None:
+        """(link, force [N, world], world point of application [m]) or None."""
+        if self._disturbance is None:
+            return None
+        bid, f, lever = self._disturbance
+        point = self.data.xipos[bid] + self.data.ximat[bid].reshape(3, 3) @ lever
+        return self.model.body(bid).name, f.copy(), point
+
+    # -- sensors -------------------------------------------------------------------------
+    def tool_position(self) -> np.ndarray:
+        """Q in the world [m], as of the last computed kinematics."""
+        return self.data.site_xpos[self._tool_site].copy()
+
+    def wrist_force(self) -> np.ndarray:
+        """F_e [N, world]: force the tool applies to the environment, from the wrist sensor.
+
+        The sensor gives the force the flange applies to the hand subtree; Newton's law for
+        that subtree, f_flange + m g + f_env = m a, gives F_e = -f_env = f_flange - m (a - g),
+        and a - g is what the accelerometer at the subtree's centre of mass reads.
+        """
+        sd = self.data.sensordata
+        f_flange = sd[self._force_adr:self._force_adr + 3]
+        proper_acc = sd[self._acc_adr:self._acc_adr + 3]  # both sites share the hand's axes
+        R = self.data.site_xmat[self._ft_site].reshape(3, 3)
+        return R @ (f_flange - self.info.hand_mass * proper_acc)
+
+    def contact_forces(self) -> list[tuple[int, np.ndarray, np.ndarray]]:
+        """(robot body id, world force on that body [N], world point [m]) per robot contact."""
+        m, d = self.model, self.data
+        out = []
+        f6 = np.zeros(6)
+        for i in range(d.ncon):
+            c = d.contact[i]
+            b1, b2 = m.geom_bodyid[c.geom1], m.geom_bodyid[c.geom2]
+            if b1 not in self._robot_bodies and b2 not in self._robot_bodies:
+                continue
+            mujoco.mj_contactForce(m, d, i, f6)
+            on_b2 = c.frame.reshape(3, 3).T @ f6[:3]  # geom1 pushes geom2 along +normal
+            if b2 in self._robot_bodies:
+                out.append((b2, on_b2, c.pos.copy()))
+            if b1 in self._robot_bodies:
+                out.append((b1, -on_b2, c.pos.copy()))
+        return out
+
+    def tool_contact_force(self) -> np.ndarray:
+        """Summed contact force the environment applies to the hand subtree [N, world]."""
+        hand_subtree = {self._hand} | {i for i in range(self.model.nbody)
+                                       if self.model.body_parentid[i] == self._hand}
+        total = np.zeros(3)
+        for bid, f, _ in self.contact_forces():
+            if bid in hand_subtree:
+                total += f
+        return total
+
+    def external_torque(self) -> np.ndarray:
+        """tau_e [Nm]: joint torques of the contacts on the robot plus the disturbance."""
+        m, d = self.model, self.data
+        tau = np.zeros(m.nv)
+        for bid, f, point in self.contact_forces():
+            mujoco.mj_applyFT(m, d, f, np.zeros(3), point, bid, tau)
+        if self._disturbance is not None:
+            bid = self._disturbance[0]
+            xfrc = d.xfrc_applied[bid]
+            mujoco.mj_applyFT(m, d, xfrc[:3].copy(), xfrc[3:].copy(), d.xipos[bid], bid, tau)
+        return tau
+
+    def in_contact(self) -> bool:
+        d = self.data
+        for i in range(d.ncon):
+            g = {d.contact[i].geom1, d.contact[i].geom2}
+            if g == {self._marker_geom, self._surface_geom}:
+                return True
+        return False
+
+    # -- camera --------------------------------------------------------------------------
+    def camera_model(self) -> PinholeCamera:
+        d = self.data
+        cam = self.scene.camera
+        return PinholeCamera.from_mujoco(d.cam_xpos[self._camera], d.cam_xmat[self._camera],
+                                         cam.fovy_deg, cam.width, cam.height)
+
+    def render(self) -> np.ndarray:
+        """The eye-to-hand camera's RGB image (H, W, 3) uint8.
+
+        Like the sensors, it shows the state of the last computed kinematics (after a step:
+        the state the step started from).
+        """
+        if self._renderer is None:
+            cam = self.scene.camera
+            self._renderer = mujoco.Renderer(self.model, cam.height, cam.width)
+        self._renderer.update_scene(self.data, self._camera, self._scene_option)
+        return self._renderer.render()
+
+    def close(self) -> None:
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None
+
+    def __enter__(self) -> Plant:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()

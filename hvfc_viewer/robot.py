@@ -1,0 +1,121 @@
+"""The controller's model of the Panda: Pinocchio, from example-robot-data's URDF.
+
+Seven arm joints, the fingers locked closed, and a tool-tip frame Q at the centre of the
+red marker ball held at the finger tips. The MuJoCo plant (`plant.py`) is built from the
+same URDF, so the two agree on every dynamic term (checked in `tests/test_rig.py`).
+"""
+
+from __future__ import annotations
+
+import pathlib
+import xml.etree.ElementTree as ET
+from dataclasses import dataclass
+
+import numpy as np
+import pinocchio as pin
+
+from .paths import panda_urdf
+
+ARM_JOINTS = tuple(f"panda_joint{i}" for i in range(1, 8))
+FINGER_JOINTS = ("panda_finger_joint1", "panda_finger_joint2")
+TOOL_PARENT_FRAME = "panda_hand"
+TOOL_FRAME = "tool_tip"
+TOOL_OFFSET = np.array([0.0, 0.0, 0.125])  # [m] Q in panda_hand (marker centre, just past
+# the closed finger tips, which end at 0.113 m)
+MARKER_RADIUS = 0.012  # [m]
+TORQUE_LIMITS = np.array([87.0, 87.0, 87.0, 87.0, 12.0, 12.0, 12.0])  # [Nm]
+TORQUE_RATE_LIMIT = 1000.0  # [Nm/s]
+Q0_DEG = (105.0, 35.0, -95.0, -130.0, 80.0, 140.0, 10.0)  # the paper's start q(0)
+NQ = 7
+
+
+@dataclass(frozen=True)
+class DynamicsTerms:
+    """Model terms at (q, dq); J is the tool tip's translational Jacobian in the world frame."""
+
+    M: np.ndarray  # (7,7) [kg m^2] joint-space inertia
+    C: np.ndarray  # (7,7) Coriolis/centripetal matrix, C dq = Coriolis torque
+    g: np.ndarray  # (7,)  [Nm] gravity torque
+    J: np.ndarray  # (3,7) [m/rad] tool-tip translational Jacobian
+    dJdq: np.ndarray  # (3,) [m/s^2] Jdot dq at the tool tip (classical acceleration)
+    x: np.ndarray  # (3,) [m] tool-tip position in the world frame {B}
+
+
+def link_com_offsets(urdf: pathlib.Path | None = None) -> dict[str, np.ndarray]:
+    """Each link's centre of mass in its own frame [m], from the URDF's <inertial>."""
+    root = ET.parse(urdf or panda_urdf()).getroot()
+    out: dict[str, np.ndarray] = {}
+    for link in root.iter("link"):
+        origin = link.find("inertial/origin")
+        if origin is not None:
+            out[link.get("name")] = np.array([float(v) for v in origin.get("xyz").split()])
+    return out
+
+
+def skew(v: np.ndarray) -> np.ndarray:
+    return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
+
+
+class PandaModel:
+    """Pinocchio model of the 7-DoF arm with the tool-tip frame Q."""
+
+    def __init__(self, urdf: pathlib.Path | None = None) -> None:
+        self.urdf = pathlib.Path(urdf or panda_urdf())
+        full = pin.buildModelFromUrdf(str(self.urdf))
+        locked = [full.getJointId(name) for name in FINGER_JOINTS]
+        model = pin.buildReducedModel(full, locked, pin.neutral(full))
+        hand = model.frames[model.getFrameId(TOOL_PARENT_FRAME)]
+        placement = hand.placement * pin.SE3(np.eye(3), TOOL_OFFSET)
+        self.tool_frame_id = model.addFrame(
+            pin.Frame(TOOL_FRAME, hand.parentJoint, model.getFrameId(TOOL_PARENT_FRAME),
+                      placement, pin.FrameType.OP_FRAME)
+        )
+        if tuple(model.names[1:]) != ARM_JOINTS:
+            raise RuntimeError(f"unexpected joints in {self.urdf}: {list(model.names[1:])}")
+        self.model = model
+        self.data = model.createData()
+        self.q_lower = model.lowerPositionLimit.copy()
+        self.q_upper = model.upperPositionLimit.copy()
+        self.dq_limit = model.velocityLimit.copy()
+        self.tool_placement_in_joint = placement  # Q relative to joint 7's frame
+        self._com = link_com_offsets(self.urdf)
+
+    # -- the terms the control law needs, at one (q, dq) --------------------------------
+    def terms(self, q: np.ndarray, dq: np.ndarray) -> DynamicsTerms:
+        m, d, f = self.model, self.data, self.tool_frame_id
+        M = pin.crba(m, d, q)
+        M = np.triu(M) + np.triu(M, 1).T
+        C = pin.computeCoriolisMatrix(m, d, q, dq).copy()
+        g = pin.computeGeneralizedGravity(m, d, q).copy()
+        pin.forwardKinematics(m, d, q, dq, np.zeros(NQ))
+        pin.updateFramePlacement(m, d, f)
+        J = pin.computeFrameJacobian(m, d, q, f, pin.LOCAL_WORLD_ALIGNED)[:3].copy()
+        dJdq = pin.getFrameClassicalAcceleration(m, d, f, pin.LOCAL_WORLD_ALIGNED).linear.copy()
+        x = d.oMf[f].translation.copy()
+        return DynamicsTerms(M=M, C=C, g=g, J=J, dJdq=dJdq, x=x)
+
+    # -- kinematics ------------------------------------------------------------------------
+    def tool_position(self, q: np.ndarray) -> np.ndarray:
+        pin.forwardKinematics(self.model, self.data, q)
+        placement = pin.updateFramePlacement(self.model, self.data, self.tool_frame_id)
+        return placement.translation.copy()
+
+    def frame_pose(self, q: np.ndarray, frame: str) -> pin.SE3:
+        pin.forwardKinematics(self.model, self.data, q)
+        return pin.updateFramePlacement(self.model, self.data, self.model.getFrameId(frame)).copy()
+
+    def link_com(self, link: str) -> np.ndarray:
+        """The link's own centre of mass in its frame [m] (URDF <inertial>)."""
+        if link not in self._com:
+            raise ValueError(f"unknown link {link!r}; links with mass: {sorted(self._com)}")
+        return self._com[link].copy()
+
+    def point_jacobian(self, q: np.ndarray, link: str, point_in_link: np.ndarray) -> np.ndarray:
+        """(3,7) translational Jacobian, world frame, of a point fixed in `link`'s frame."""
+        if not self.model.existFrame(link):
+            names = [fr.name for fr in self.model.frames if fr.name.startswith("panda_link")]
+            raise ValueError(f"unknown link {link!r}; valid: {names}")
+        fid = self.model.getFrameId(link)
+        J6 = pin.computeFrameJacobian(self.model, self.data, q, fid, pin.LOCAL_WORLD_ALIGNED)
+        r_world = self.data.oMf[fid].rotation @ np.asarray(point_in_link, dtype=float)
+        return J6[:3] - skew(r_world) @ J6[3:]
