@@ -85,10 +85,12 @@ def contact_solref(stiffness: float, damping_ratio: float, effective_mass: float
                    timestep: float) -> tuple[float, float]:
     """MuJoCo solref (timeconst, dampratio) giving a static contact stiffness [N/m].
 
-    With a constant impedance d, MuJoCo's soft contact under a steady load settles at
-    penetration r with force m_eff k d^2 / (1 - d) r, k = 1 / (d^2 tc^2 zeta^2), so
-    tc = sqrt(m_eff / (K (1 - d))) / zeta, m_eff being the tool's effective mass along
-    the surface normal.
+    With a constant impedance d, MuJoCo's soft contact under a steady load settles where
+    the force is a_ref / R with a_ref = k d r (r the penetration, k = 1 / (d^2 tc^2 zeta^2))
+    and the regulariser R = (1 - d) / d * A0, A0 being MuJoCo's approximation of the
+    contact's inverse inertia: the hand body's `body_invweight0`, a model constant. So the
+    force is K r with K = k d^2 / ((1 - d) A0) = m_eff / ((1 - d) tc^2 zeta^2),
+    m_eff = 1 / A0, whatever the arm's configuration.
     """
     d = CONTACT_IMPEDANCE
     tc = np.sqrt(effective_mass / (stiffness * (1.0 - d))) / damping_ratio
@@ -123,16 +125,53 @@ class ModelInfo:
     """Facts about the compiled world that other parts need."""
 
     hand_mass: float  # [kg] hand subtree (hand, fingers, marker)
-    contact_effective_mass: float  # [kg] tool's effective mass along the normal at q0
+    contact_effective_mass: float  # [kg] 1 / MuJoCo's inverse-weight of the hand body
     solref: tuple[float, float]
     mesh_triangles: int  # visual triangles in the robot
 
 
-def _tool_effective_mass(scene: SceneConfig) -> float:
-    robot = PandaModel()
-    t = robot.terms(scene.q0, np.zeros(7))
-    n = scene.surface.normal
-    return float(1.0 / (n @ t.J @ np.linalg.solve(t.M, t.J.T) @ n))
+def surface_closest_point(scene: SceneConfig, x: np.ndarray) -> np.ndarray:
+    """The point of the surface's top face (a rectangle) closest to x [m, world]."""
+    surf = scene.surface
+    R = surf.rotation
+    local = R.T @ (np.asarray(x, float) - np.array(surf.point))
+    half = np.array(surf.size) / 2
+    local_clamped = np.array([np.clip(local[0], -half[0], half[0]),
+                              np.clip(local[1], -half[1], half[1]), 0.0])
+    return np.array(surf.point) + R @ local_clamped
+
+
+def check_scene(scene: SceneConfig, robot: PandaModel) -> None:
+    """Refuse scenes the rig cannot run: ConfigError naming the offending parameter."""
+    q0 = scene.q0
+    for i, (q, lo, hi) in enumerate(zip(q0, robot.q_lower, robot.q_upper, strict=True)):
+        if not lo <= q <= hi:
+            raise ConfigError(f"robot.q0_deg[{i}]: {np.rad2deg(q):.1f} deg is outside joint "
+                              f"{i + 1}'s limits [{np.rad2deg(lo):.1f}, {np.rad2deg(hi):.1f}]")
+    x0 = robot.tool_position(q0)
+    cam = scene.camera
+    pin_cam = PinholeCamera.from_pose(cam.position, cam.look_at, cam.fovy_deg, cam.width,
+                                      cam.height)
+    z, p = pin_cam.depth(x0), pin_cam.project(x0)
+    if z <= 0.05 or not pin_cam.in_image(p, margin=10.0):
+        where = "behind the camera" if z <= 0.05 else f"at pixel ({p[0]:.0f}, {p[1]:.0f})"
+        raise ConfigError(
+            f"camera: does not see the tool tip at q0 ({where}; the image is "
+            f"{cam.width}x{cam.height} px): change camera.position / camera.look_at / "
+            f"camera.fovy_deg")
+    closest = surface_closest_point(scene, SHOULDER)
+    reach = REACH + 0.107 + TOOL_OFFSET[2]  # shoulder-flange + flange-hand + hand-tip
+    if np.linalg.norm(closest - SHOULDER) > reach:
+        raise ConfigError(
+            f"surface: out of reach: its nearest point {np.round(closest, 3).tolist()} is "
+            f"{np.linalg.norm(closest - SHOULDER):.2f} m from the shoulder, the tool reaches "
+            f"{reach:.2f} m; move surface.point")
+    local = scene.surface.rotation.T @ (x0 - np.array(scene.surface.point))
+    over_face = np.all(np.abs(local[:2]) <= np.array(scene.surface.size) / 2)
+    gap = local[2] - MARKER_RADIUS  # [m] from the ball to the top face
+    if over_face and -SURFACE_THICKNESS - 2 * MARKER_RADIUS < gap < 0.0:
+        raise ConfigError(f"surface: the tool tip starts {-gap * 1e3:.1f} mm inside the "
+                          "surface at q0; move surface.point")
 
 
 def _add_visuals(robot: mujoco.MjSpec, mesh_fraction: float) -> int:
@@ -162,7 +201,9 @@ def build_model(scene: SceneConfig | None = None, mesh_fraction: float = 0.10,
                 visuals: bool = True) -> tuple[mujoco.MjModel, ModelInfo]:
     """Compile the world for `scene`. `visuals=False` skips the visual meshes (tests)."""
     scene = scene or SceneConfig()
-    robot = mujoco.MjSpec.from_string(_urdf_for_mujoco(PandaModel().urdf))
+    panda = PandaModel()
+    check_scene(scene, panda)
+    robot = mujoco.MjSpec.from_string(_urdf_for_mujoco(panda.urdf))
     for j in robot.joints:  # the same rigid-body model as Pinocchio: no damping, no armature
         j.damping = [0.0, 0.0, 0.0]
         j.armature = 0.0
@@ -180,7 +221,7 @@ def build_model(scene: SceneConfig | None = None, mesh_fraction: float = 0.10,
     R_hand = d0.xmat[hid].reshape(3, 3)
     com_in_hand = R_hand.T @ (d0.subtree_com[hid] - d0.xpos[hid])
 
-    m_eff = _tool_effective_mass(scene)
+    m_eff = 1.0 / float(m0.body_invweight0[hid, 0])  # see contact_solref
     solref = contact_solref(scene.surface.stiffness, scene.surface.damping_ratio, m_eff,
                             m0.opt.timestep)
     solimp = [CONTACT_IMPEDANCE, CONTACT_IMPEDANCE, 0.001, 0.5, 2.0]
@@ -258,6 +299,7 @@ class Plant:
                                if m.body_rootid[i] == m.body("panda_link0").id}
         self._disturbance: tuple[int, np.ndarray, np.ndarray] | None = None
         self._renderer: mujoco.Renderer | None = None
+        self._seg_renderer: mujoco.Renderer | None = None
         self._scene_option = mujoco.MjvOption()
         for g in range(6):
             self._scene_option.geomgroup[g] = g in (GROUP_WORLD, GROUP_MARKER, GROUP_VISUAL)
@@ -421,10 +463,28 @@ class Plant:
         self._renderer.update_scene(self.data, self._camera, self._scene_option)
         return self._renderer.render()
 
+    def marker_visible_fraction(self) -> float:
+        """Share of the marker's projected disc that the camera sees (segmentation render).
+
+        A diagnostic, independent of the colour detector: 1 = fully visible, 0 = hidden.
+        """
+        cam = self.scene.camera
+        if self._seg_renderer is None:
+            self._seg_renderer = mujoco.Renderer(self.model, cam.height, cam.width)
+            self._seg_renderer.enable_segmentation_rendering()
+        self._seg_renderer.update_scene(self.data, self._camera, self._scene_option)
+        seg = self._seg_renderer.render()
+        visible = np.count_nonzero((seg[..., 0] == self._marker_geom)
+                                   & (seg[..., 1] == mujoco.mjtObj.mjOBJ_GEOM))
+        pin_cam = self.camera_model()
+        radius_px = pin_cam.K[1, 1] * MARKER_RADIUS / pin_cam.depth(self.tool_position())
+        return min(1.0, visible / (np.pi * radius_px**2))
+
     def close(self) -> None:
-        if self._renderer is not None:
-            self._renderer.close()
-            self._renderer = None
+        for r in (self._renderer, self._seg_renderer):
+            if r is not None:
+                r.close()
+        self._renderer = self._seg_renderer = None
 
     def __enter__(self) -> Plant:
         return self

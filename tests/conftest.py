@@ -1,0 +1,31 @@
+import os
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+import numpy as np  # noqa: E402
+import pytest  # noqa: E402
+
+from hvfc_viewer.plant import Plant  # noqa: E402
+from hvfc_viewer.robot import PandaModel  # noqa: E402
+
+
+@pytest.fixture(scope="session")
+def robot() -> PandaModel:
+    return PandaModel()
+
+
+@pytest.fixture(scope="module")
+def plant():
+    with Plant() as p:
+        yield p
+
+
+def press(plant: Plant, robot: PandaModel, force: float, seconds: float,
+          direction: np.ndarray | None = None, damping: float = 3.0) -> None:
+    """Gravity and Coriolis compensation, joint damping, and a constant Cartesian push
+    `force` [N] at the tool tip along `direction` (default: into the surface)."""
+    n = plant.scene.surface.normal if direction is None else -np.asarray(direction, float)
+    for _ in range(int(round(seconds / plant.dt))):
+        t = robot.terms(plant.data.qpos, plant.data.qvel)
+        tau = t.C @ plant.data.qvel + t.g + t.J.T @ (-force * n) - damping * plant.data.qvel
+        plant.step(tau)

@@ -1,0 +1,235 @@
+"""The simulated rig: the two robot models agree, the camera and sensors are right."""
+
+import mujoco
+import numpy as np
+import pytest
+from conftest import press
+
+from hvfc_viewer.camera import PinholeCamera
+from hvfc_viewer.plant import HAND, TOOL_SITE, Plant
+from hvfc_viewer.robot import TORQUE_LIMITS
+from hvfc_viewer.scene import CameraConfig, SceneConfig, SurfaceConfig
+from hvfc_viewer.vision import detect_marker
+
+
+def random_states(robot, n, seed=0):
+    rng = np.random.default_rng(seed)
+    for _ in range(n):
+        q = rng.uniform(robot.q_lower, robot.q_upper)
+        dq = rng.normal(0.0, 1.0, 7)
+        yield q, dq
+
+
+def mujoco_terms(plant, q, dq):
+    m, d = plant.model, plant.data
+    d.qpos[:], d.qvel[:] = q, dq
+    mujoco.mj_forward(m, d)
+    M = np.zeros((7, 7))
+    mujoco.mj_fullM(m, d, M)
+    h = d.qfrc_bias.copy()
+    site = m.site(TOOL_SITE).id
+    J = np.zeros((3, 7))
+    mujoco.mj_jacSite(m, d, J, None, site)
+    Jdot = np.zeros((3, 7))
+    mujoco.mj_jacDot(m, d, Jdot, None, d.site_xpos[site], m.body(HAND).id)
+    x = d.site_xpos[site].copy()
+    d.qvel[:] = 0.0
+    mujoco.mj_forward(m, d)
+    g = d.qfrc_bias.copy()
+    return M, h, g, J, Jdot @ dq, x
+
+
+def test_pinocchio_matches_mujoco_at_random_states(plant, robot):
+    worst = {k: 0.0 for k in ("M", "g", "Cdq+g", "x", "J", "Jdot dq")}
+    for q, dq in random_states(robot, 60):
+        M, h, g, J, dJdq, x = mujoco_terms(plant, q, dq)
+        t = robot.terms(q, dq)
+        for key, a, b in (("M", t.M, M), ("g", t.g, g), ("Cdq+g", t.C @ dq + t.g, h),
+                          ("x", t.x, x), ("J", t.J, J), ("Jdot dq", t.dJdq, dJdq)):
+            worst[key] = max(worst[key], float(np.max(np.abs(a - b))))
+    assert max(worst.values()) < 1e-8, worst
+    plant.reset()
+
+
+def test_plant_has_panda_limits(plant, robot):
+    m = plant.model
+    assert m.nu == 7 and m.nq == 7
+    np.testing.assert_allclose(m.actuator_ctrlrange[:, 1], TORQUE_LIMITS)
+    np.testing.assert_allclose(m.actuator_ctrlrange[:, 0], -TORQUE_LIMITS)
+    np.testing.assert_allclose(m.jnt_range[:, 0], robot.q_lower)
+    np.testing.assert_allclose(m.jnt_range[:, 1], robot.q_upper)
+    assert m.jnt_limited.all()
+    # the hand is its own body between the wrist sensor and the tool
+    assert m.body_parentid[m.body(HAND).id] == m.body("panda_link8").id
+    assert plant.info.mesh_triangles > 5000  # the Panda's visual meshes, not boxes
+
+
+def test_camera_model_matches_mujoco_pose(plant):
+    cfg = plant.scene.camera
+    a = plant.camera_model()
+    b = PinholeCamera.from_pose(cfg.position, cfg.look_at, cfg.fovy_deg, cfg.width, cfg.height)
+    np.testing.assert_allclose(a.cRb, b.cRb, atol=1e-9)
+    np.testing.assert_allclose(a.ctb, b.ctb, atol=1e-9)
+    np.testing.assert_allclose(a.position, cfg.position, atol=1e-9)
+    assert a.cRb @ a.cRb.T == pytest.approx(np.eye(3), abs=1e-12)
+
+
+def test_detected_marker_matches_projection(plant, robot):
+    rng = np.random.default_rng(3)
+    errors, tried = [], 0
+    while len(errors) < 12 and tried < 80:
+        tried += 1
+        q = np.clip(plant.scene.q0 + rng.uniform(-0.3, 0.3, 7), robot.q_lower, robot.q_upper)
+        plant.data.qpos[:] = q
+        mujoco.mj_forward(plant.model, plant.data)
+        if plant.marker_visible_fraction() < 0.95:  # marker hidden by the arm: skip
+            continue
+        det = detect_marker(plant.render())
+        assert det.found, f"visible marker not found at q={q}"
+        # the projection of Pinocchio's tool tip, independent of MuJoCo's site
+        p = plant.camera_model().project(robot.tool_position(q))[:2]
+        errors.append(np.linalg.norm(det.pixel - p))
+    plant.reset()
+    assert len(errors) >= 10, f"only {len(errors)} of {tried} configurations showed the marker"
+    assert max(errors) <= 1.0, errors
+
+
+def test_marker_not_found_is_a_result(plant):
+    img = plant.render()
+    img[:] = (40, 40, 40)
+    det = detect_marker(img)
+    assert det.found is False and det.pixel is None
+    with pytest.raises(ValueError, match="RGB image"):
+        detect_marker(img[..., 0])
+
+
+def test_image_jacobian_matches_finite_differences(plant):
+    cam = plant.camera_model()
+    rng = np.random.default_rng(1)
+    for _ in range(10):
+        x = plant.tool_position() + rng.uniform(-0.2, 0.2, 3)
+        p, z = cam.project(x), cam.depth(x)
+        A = cam.image_jacobian(p)
+        eps = 1e-6
+        fd = np.column_stack([(cam.project(x + eps * e) - cam.project(x - eps * e)) / (2 * eps)
+                              for e in np.eye(3)])
+        np.testing.assert_allclose(A / z, fd, atol=1e-5 * np.abs(fd).max())
+        # eq. (5): dz/dx = r_3
+        fdz = [(cam.depth(x + eps * e) - cam.depth(x - eps * e)) / (2 * eps) for e in np.eye(3)]
+        np.testing.assert_allclose(cam.r3, fdz, rtol=1e-7)
+        # eq. (2) with the third row: z is the depth in the camera frame
+        assert z == pytest.approx((cam.cRb @ x + cam.ctb)[2] * 1.0, rel=1e-12)
+        # the ray through p passes through x
+        ray = cam.ray(p)
+        assert np.linalg.norm(np.cross(ray, x - cam.position)) < 1e-9
+
+
+@pytest.mark.parametrize("rpy", [(0.0, 0.0, 0.0), (-6.0, 8.0, 0.0)], ids=["flat", "inclined"])
+def test_wrist_force_matches_contact_force(robot, rpy):
+    scene = SceneConfig(surface=SurfaceConfig(rpy_deg=rpy, point=(0.62, 0.17, 0.258)))
+    with Plant(scene, visuals=False) as plant:
+        press(plant, robot, 10.0, 1.5)
+        assert plant.in_contact()
+        n = scene.surface.normal
+        F_e = plant.wrist_force()
+        F_contact = -plant.tool_contact_force()  # the tool's force on the surface
+        np.testing.assert_allclose(F_e, F_contact, atol=0.05)
+        assert F_e @ n < -9.0  # into the surface
+        assert np.linalg.norm(F_e) == pytest.approx(10.0, abs=0.3)
+        # tau_e = -J^T F_e (frictionless: the contact force passes through Q)
+        J = robot.terms(plant.data.qpos, np.zeros(7)).J
+        np.testing.assert_allclose(plant.external_torque(), -J.T @ F_e, atol=0.02)
+
+
+def test_wrist_force_compensates_hand_weight_while_moving(robot):
+    low = SceneConfig(surface=SurfaceConfig(point=(0.62, 0.17, 0.05)))
+    with Plant(low, visuals=False) as plant:
+        phase = np.random.default_rng(0).uniform(0, 2 * np.pi, 7)
+        amplitude = np.array([3.0, 3.0, 3.0, 3.0, 1.0, 1.0, 1.0])
+        worst = 0.0
+        for k in range(800):  # free motion, no contact: F_e must stay ~0
+            t = robot.terms(plant.data.qpos, plant.data.qvel)
+            tau = t.g + t.C @ plant.data.qvel + amplitude * np.sin(6 * k * plant.dt + phase)
+            plant.step(tau)
+            assert not plant.in_contact()
+            worst = max(worst, np.linalg.norm(plant.wrist_force()))
+        assert np.linalg.norm(plant.data.qvel) > 0.1
+        assert worst < 0.05
+
+
+def test_contact_stiffness_matches_parameter(robot):
+    scene = SceneConfig(surface=SurfaceConfig(rpy_deg=(0.0, 0.0, 0.0), stiffness=5000.0))
+    n = scene.surface.normal
+    with Plant(scene, visuals=False) as plant:
+        depth = []
+        for f in (5.0, 15.0):
+            press(plant, robot, f, 1.5)
+            x = plant.tool_position()
+            depth.append(-(n @ (x - np.array(scene.surface.point)) - 0.012))
+        k = 10.0 / (depth[1] - depth[0])
+        assert k == pytest.approx(5000.0, rel=0.15), (k, depth)
+
+
+def test_force_on_link5_gives_jacobian_transpose_torque(robot):
+    with Plant(visuals=False) as plant:
+        f = np.array([0.0, 25.0, -10.0])
+        plant.set_disturbance("panda_link5", f)
+        t = robot.terms(plant.data.qpos, np.zeros(7))
+        plant.step(t.g)  # one step: the sensors describe the state it started from
+        J5 = robot.point_jacobian(plant.scene.q0, "panda_link5", robot.link_com("panda_link5"))
+        np.testing.assert_allclose(plant.external_torque(), J5.T @ f, atol=1e-9)
+        assert np.linalg.norm(J5.T @ f) > 1.0
+        plant.set_disturbance(None)
+        plant.step(t.g)
+        np.testing.assert_allclose(plant.external_torque(), 0.0, atol=1e-12)
+        with pytest.raises(ValueError, match="unknown link 'panda_link9'"):
+            plant.set_disturbance("panda_link9", f)
+        with pytest.raises(ValueError, match="finite"):
+            plant.set_disturbance("panda_link5", [np.nan, 0, 0])
+
+
+def test_gravity_compensation_holds_the_arm(robot):
+    with Plant(visuals=False) as plant:
+        x0 = robot.tool_position(plant.data.qpos)
+        for _ in range(2000):
+            plant.step(robot.terms(plant.data.qpos, plant.data.qvel).g)
+        drift = np.linalg.norm(robot.tool_position(plant.data.qpos) - x0)
+        assert plant.time == pytest.approx(2.0)
+        assert drift < 1e-3, drift
+
+
+def test_camera_that_does_not_see_the_tip_is_refused():
+    away = CameraConfig(position=(1.45, 0.65, 1.30), look_at=(2.5, 2.0, 1.3))
+    with pytest.raises(ValueError, match="camera: does not see the tool tip"):
+        Plant(SceneConfig(camera=away), visuals=False)
+    behind = CameraConfig(position=(0.58, 0.16, 0.2), look_at=(0.58, 0.16, -1.0))
+    with pytest.raises(ValueError, match="camera: does not see the tool tip.*behind"):
+        Plant(SceneConfig(camera=behind), visuals=False)
+
+
+def test_surface_out_of_reach_is_refused():
+    far = SurfaceConfig(point=(2.5, 0.0, 0.2))
+    with pytest.raises(ValueError, match="surface: out of reach"):
+        Plant(SceneConfig(surface=far), visuals=False)
+    inside = SurfaceConfig(point=(0.58, 0.16, 0.30))
+    with pytest.raises(ValueError, match="surface: the tool tip starts .* inside"):
+        Plant(SceneConfig(surface=inside), visuals=False)
+
+
+@pytest.mark.parametrize(("make", "message"), [
+    (lambda: SurfaceConfig(stiffness=-5.0), "surface.stiffness: must be >= 100"),
+    (lambda: SurfaceConfig(point=(0.6, 0.2)), "surface.point: expected 3 numbers"),
+    (lambda: SurfaceConfig(friction="high"), "surface.friction: expected a number"),
+    (lambda: SurfaceConfig(rpy_deg=(0.0, float("nan"), 0.0)), r"surface.rpy_deg\[1\]: must be"),
+    (lambda: CameraConfig(fovy_deg=0.0), "camera.fovy_deg: must be >= 1"),
+    (lambda: CameraConfig(width=640.5), "camera.width: expected an integer"),
+    (lambda: CameraConfig(fps=0), "camera.fps: must be > 0"),
+    (lambda: CameraConfig(look_at=(1.45, 0.65, 1.30)), "camera.look_at: must differ"),
+    (lambda: SceneConfig(q0_deg=(0, 0, 0)), "robot.q0_deg: expected 7 numbers"),
+    (lambda: Plant(SceneConfig(q0_deg=(105, 35, -95, 10, 80, 140, 10)), visuals=False),
+     r"robot.q0_deg\[3\]: 10.0 deg is outside joint 4's limits"),
+    (lambda: SurfaceConfig(stiffness=2e6), "surface.stiffness: must be <= 1000000"),
+])
+def test_malformed_parameters_are_named(make, message):
+    with pytest.raises(ValueError, match=message):
+        make()
