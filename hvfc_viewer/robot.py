@@ -79,19 +79,19 @@ class PandaModel:
         self.dq_limit = model.velocityLimit.copy()
         self.tool_placement_in_joint = placement  # Q relative to joint 7's frame
         self._com = link_com_offsets(self.urdf)
+        self._zero = np.zeros(NQ)
 
     # -- the terms the control law needs, at one (q, dq) --------------------------------
     def terms(self, q: np.ndarray, dq: np.ndarray) -> DynamicsTerms:
         m, d, f = self.model, self.data, self.tool_frame_id
-        M = pin.crba(m, d, q)
-        M = np.triu(M) + np.triu(M, 1).T
+        M = pin.crba(m, d, q).copy()  # Pinocchio 4 returns it symmetric (tested vs MuJoCo)
         C = pin.computeCoriolisMatrix(m, d, q, dq).copy()
         g = pin.computeGeneralizedGravity(m, d, q).copy()
-        pin.forwardKinematics(m, d, q, dq, np.zeros(NQ))
-        pin.updateFramePlacement(m, d, f)
-        J = pin.computeFrameJacobian(m, d, q, f, pin.LOCAL_WORLD_ALIGNED)[:3].copy()
+        pin.computeJointJacobians(m, d, q)
+        pin.forwardKinematics(m, d, q, dq, self._zero)
+        x = pin.updateFramePlacement(m, d, f).translation.copy()
+        J = pin.getFrameJacobian(m, d, f, pin.LOCAL_WORLD_ALIGNED)[:3].copy()
         dJdq = pin.getFrameClassicalAcceleration(m, d, f, pin.LOCAL_WORLD_ALIGNED).linear.copy()
-        x = d.oMf[f].translation.copy()
         return DynamicsTerms(M=M, C=C, g=g, J=J, dJdq=dJdq, x=x)
 
     # -- kinematics ------------------------------------------------------------------------
