@@ -37,6 +37,7 @@ class DynamicsTerms:
     C: np.ndarray  # (7,7) Coriolis/centripetal matrix, C dq = Coriolis torque
     g: np.ndarray  # (7,)  [Nm] gravity torque
     J: np.ndarray  # (3,7) [m/rad] tool-tip translational Jacobian
+    dJ: np.ndarray  # (3,7) [m/(rad s)] time derivative of J along dq
     dJdq: np.ndarray  # (3,) [m/s^2] Jdot dq at the tool tip (classical acceleration)
     x: np.ndarray  # (3,) [m] tool-tip position in the world frame {B}
 
@@ -87,12 +88,13 @@ class PandaModel:
         M = pin.crba(m, d, q).copy()  # Pinocchio 4 returns it symmetric (tested vs MuJoCo)
         C = pin.computeCoriolisMatrix(m, d, q, dq).copy()
         g = pin.computeGeneralizedGravity(m, d, q).copy()
-        pin.computeJointJacobians(m, d, q)
+        pin.computeJointJacobiansTimeVariation(m, d, q, dq)  # also kinematics at (q, dq)
         pin.forwardKinematics(m, d, q, dq, self._zero)
         x = pin.updateFramePlacement(m, d, f).translation.copy()
         J = pin.getFrameJacobian(m, d, f, pin.LOCAL_WORLD_ALIGNED)[:3].copy()
+        dJ = pin.getFrameJacobianTimeVariation(m, d, f, pin.LOCAL_WORLD_ALIGNED)[:3].copy()
         dJdq = pin.getFrameClassicalAcceleration(m, d, f, pin.LOCAL_WORLD_ALIGNED).linear.copy()
-        return DynamicsTerms(M=M, C=C, g=g, J=J, dJdq=dJdq, x=x)
+        return DynamicsTerms(M=M, C=C, g=g, J=J, dJ=dJ, dJdq=dJdq, x=x)
 
     # -- kinematics ------------------------------------------------------------------------
     def tool_position(self, q: np.ndarray) -> np.ndarray:

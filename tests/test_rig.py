@@ -36,16 +36,17 @@ def mujoco_terms(plant, q, dq):
     d.qvel[:] = 0.0
     mujoco.mj_forward(m, d)
     g = d.qfrc_bias.copy()
-    return M, h, g, J, Jdot @ dq, x
+    return M, h, g, J, Jdot, x
 
 
 def test_pinocchio_matches_mujoco_at_random_states(plant, robot):
-    worst = {k: 0.0 for k in ("M", "g", "Cdq+g", "x", "J", "Jdot dq")}
+    worst = {k: 0.0 for k in ("M", "g", "Cdq+g", "x", "J", "Jdot", "Jdot dq")}
     for q, dq in random_states(robot, 60):
-        M, h, g, J, dJdq, x = mujoco_terms(plant, q, dq)
+        M, h, g, J, dJ, x = mujoco_terms(plant, q, dq)
         t = robot.terms(q, dq)
         for key, a, b in (("M", t.M, M), ("g", t.g, g), ("Cdq+g", t.C @ dq + t.g, h),
-                          ("x", t.x, x), ("J", t.J, J), ("Jdot dq", t.dJdq, dJdq)):
+                          ("x", t.x, x), ("J", t.J, J), ("Jdot", t.dJ, dJ),
+                          ("Jdot dq", t.dJdq, dJ @ dq)):
             worst[key] = max(worst[key], float(np.max(np.abs(a - b))))
     assert max(worst.values()) < 1e-8, worst
     plant.reset()

@@ -1,0 +1,194 @@
+"""The control law against the paper's formulas, identities and properties."""
+
+import numpy as np
+import pytest
+
+from hvfc_viewer.camera import PinholeCamera
+from hvfc_viewer.control import (
+    Gains,
+    Measurements,
+    References,
+    TorqueGuard,
+    desired_force,
+    hvfc,
+    pvfc,
+)
+from hvfc_viewer.robot import TORQUE_LIMITS, TORQUE_RATE_LIMIT
+from hvfc_viewer.scene import CameraConfig, ConfigError
+
+CAM = CameraConfig()
+CAMERA = PinholeCamera.from_pose(CAM.position, CAM.look_at, CAM.fovy_deg, CAM.width, CAM.height)
+
+
+def random_case(robot, rng, scale=0.3):
+    q = np.clip(np.deg2rad([105, 35, -95, -130, 80, 140, 10]) + rng.uniform(-scale, scale, 7),
+                robot.q_lower, robot.q_upper)
+    dq = rng.normal(0, 0.5, 7)
+    terms = robot.terms(q, dq)
+    p = CAMERA.project(terms.x)[:2] + rng.normal(0, 5, 2)
+    meas = Measurements(q=q, dq=dq, p=p, F_e=rng.normal(0, 5, 3), tau_e=rng.normal(0, 2, 7))
+    ref = References(p_d=p + rng.normal(0, 40, 2), F_d=rng.normal(0, 8, 3),
+                     q_d=q + rng.normal(0, 0.2, 7))
+    return terms, meas, ref
+
+
+def literal_law(terms, meas, ref, gains, cam, project_force):
+    """Eqs. (8), (10), (13) written out with every matrix formed, as in the paper."""
+    M, C, g, J, dJ = terms.M, terms.C, terms.g, terms.J, terms.dJ
+    Minv = np.linalg.inv(M)
+    Lam = np.linalg.inv(J @ Minv @ J.T)
+    J_N = Minv @ J.T @ Lam
+    N = np.eye(7) - J_N @ J
+    M_d = M
+    q_tilde = meas.q - ref.q_d
+    tau_n = -np.linalg.inv(M_d) @ (np.diag(gains.B_d) @ meas.dq + np.diag(gains.K_d) @ q_tilde)
+    Omega = Lam @ (J @ Minv @ C - dJ) @ Minv @ J.T @ Lam
+    R, r3 = cam.R, cam.R[2]
+    p = np.r_[meas.p, 1.0]
+    p_tilde = p - np.r_[ref.p_d, 1.0]
+    A = R - np.outer(p, r3)
+    D = A.T + 0.5 * np.outer(r3, p_tilde)
+    Z = np.column_stack([D[:, 0], D[:, 1], r3])
+    zeta = np.linalg.inv(Z)[2]
+    zeta /= np.linalg.norm(zeta)
+    Dbar = D[:, :2]
+    Dbar_plus = Dbar @ np.linalg.inv(Dbar.T @ Dbar)
+    dx = J @ meas.dq
+    F_tilde = meas.F_e - ref.F_d
+    force = gains.k_f * (np.outer(zeta, zeta) @ F_tilde if project_force else F_tilde)
+    F_c = (-Lam @ dJ @ meas.dq - Lam @ J @ Minv @ meas.tau_e
+           - (np.diag(gains.K_v) + Omega) @ dx - force - D @ np.diag(gains.K_s) @ p_tilde
+           - Dbar_plus @ Dbar.T @ np.diag(gains.K_I) @ dx)
+    return J.T @ F_c + M @ N @ tau_n + C @ meas.dq + g, dict(N=N, D=D, zeta=zeta, Z=Z,
+                                                             Omega=Omega, Lam=Lam)
+
+
+@pytest.mark.parametrize("law,project", [(hvfc, True), (pvfc, False)], ids=["hvfc", "pvfc"])
+def test_law_equals_the_literal_formulas(robot, law, project):
+    rng = np.random.default_rng(0)
+    gains = Gains.make(K_s=[1e-4, 2e-4, 3e-4], K_v=[10, 12, 9], K_I=34, k_f=1.3)
+    for _ in range(30):
+        terms, meas, ref = random_case(robot, rng)
+        out = law(terms, meas, ref, gains, CAMERA)
+        tau, lit = literal_law(terms, meas, ref, gains, CAMERA, project)
+        np.testing.assert_allclose(out.tau, tau, rtol=1e-9, atol=1e-9)
+        np.testing.assert_allclose(out.N, lit["N"], atol=1e-10)
+        np.testing.assert_allclose(out.Omega, lit["Omega"], atol=1e-9)
+        np.testing.assert_allclose(out.zeta, lit["zeta"], atol=1e-12)
+
+
+def test_the_two_laws_differ_only_in_the_force_term(robot):
+    rng = np.random.default_rng(5)
+    gains = Gains.make()
+    terms, meas, ref = random_case(robot, rng)
+    a, b = hvfc(terms, meas, ref, gains, CAMERA), pvfc(terms, meas, ref, gains, CAMERA)
+    zeta, Ft = a.zeta, a.F_tilde
+    np.testing.assert_allclose(a.F_c - b.F_c, gains.k_f * (Ft - zeta * (zeta @ Ft)), atol=1e-10)
+
+
+def test_property_1(robot):
+    rng = np.random.default_rng(1)
+    for _ in range(50):
+        terms, meas, ref = random_case(robot, rng)
+        out = hvfc(terms, meas, ref, Gains.make(), CAMERA)
+        D, zeta = out.D, out.zeta
+        Z = np.column_stack([D[:, 0], D[:, 1], CAMERA.r3])
+        assert np.linalg.matrix_rank(D) == 2
+        assert np.linalg.matrix_rank(Z) == 3
+        assert np.abs(D[:, 2]).max() < 1e-9 * np.abs(D).max()  # 3rd column of D is 0
+        np.testing.assert_allclose(zeta @ D, 0.0, atol=1e-9 * np.abs(D).max())
+        assert np.linalg.norm(zeta) == pytest.approx(1.0, abs=1e-14)
+        # zeta is the camera ray through the mid pixel eta = (p + p_d) / 2
+        eta = 0.5 * (meas.p + ref.p_d)
+        np.testing.assert_allclose(zeta, CAMERA.ray(eta), atol=1e-12)
+        # Dbar^+ Dbar^T, the vision-subspace projector, is I - zeta zeta^T
+        Dbar = D[:, :2]
+        P = Dbar @ np.linalg.inv(Dbar.T @ Dbar) @ Dbar.T
+        np.testing.assert_allclose(P, np.eye(3) - np.outer(zeta, zeta), atol=1e-10)
+
+
+def test_nullspace_projector_properties(robot):
+    rng = np.random.default_rng(2)
+    for _ in range(50):
+        terms, meas, ref = random_case(robot, rng, scale=1.0)
+        out = hvfc(terms, meas, ref, Gains.make(), CAMERA)
+        N, J, M = out.N, terms.J, terms.M
+        Minv = np.linalg.inv(M)
+        np.testing.assert_allclose(J @ N, 0.0, atol=1e-10)
+        np.testing.assert_allclose(N @ Minv @ J.T, 0.0, atol=1e-10)
+        np.testing.assert_allclose(N @ N, N, atol=1e-10)
+        np.testing.assert_allclose(M @ N, N.T @ M, atol=1e-10)
+        # the nullspace torque never reaches the tool: J M^-1 tau_null = 0
+        np.testing.assert_allclose(J @ Minv @ out.tau_null, 0.0, atol=1e-10)
+
+
+def test_lambda_dot_minus_two_omega_is_skew_symmetric(robot):
+    rng = np.random.default_rng(3)
+    gains = Gains.make()
+    for _ in range(20):
+        terms, meas, ref = random_case(robot, rng, scale=1.0)
+        q, dq = meas.q, meas.dq
+        eps = 1e-6
+
+        def lam(qq):
+            t = robot.terms(qq, np.zeros(7))
+            return np.linalg.inv(t.J @ np.linalg.solve(t.M, t.J.T))
+
+        Lam_dot = (lam(q + eps * dq) - lam(q - eps * dq)) / (2 * eps)
+        Omega = hvfc(terms, meas, ref, gains, CAMERA).Omega
+        S = Lam_dot - 2 * Omega
+        scale = np.abs(Lam_dot).max() + np.abs(Omega).max()
+        np.testing.assert_allclose(S + S.T, 0.0, atol=1e-6 * scale)
+        assert np.abs(S).max() > 1e-3 * scale  # not trivially zero
+
+
+def test_jacobian_time_variation_matches_finite_differences(robot):
+    rng = np.random.default_rng(4)
+    for _ in range(10):
+        q = rng.uniform(robot.q_lower, robot.q_upper)
+        dq = rng.normal(0, 1, 7)
+        eps = 1e-6
+        fd = (robot.terms(q + eps * dq, dq).J - robot.terms(q - eps * dq, dq).J) / (2 * eps)
+        np.testing.assert_allclose(robot.terms(q, dq).dJ, fd, atol=1e-6)
+
+
+def test_desired_force_direction():
+    zeta = np.array([0.0, 0.6, -0.8])
+    # in contact: along the measured force
+    F = desired_force(np.array([0.0, 0.0, -5.0]), zeta, 8.0)
+    np.testing.assert_allclose(F, [0, 0, -8.0])
+    # before contact: along zeta, away from the camera
+    np.testing.assert_allclose(desired_force(np.zeros(3), zeta, 8.0), 8.0 * zeta)
+    # in between: a unit direction, magnitude f_d
+    assert np.linalg.norm(desired_force(np.array([0.3, 0, -0.2]), zeta, 8.0)) == pytest.approx(8)
+    # fixed world direction
+    np.testing.assert_allclose(desired_force(np.ones(3), zeta, 8.0, np.array([0, 0, -1.0])),
+                               [0, 0, -8.0])
+
+
+def test_torque_guard_limits_rate_and_nan():
+    guard = TorqueGuard(TORQUE_LIMITS, TORQUE_RATE_LIMIT, 0.001, np.zeros(7))
+    tau, refused = guard(np.full(7, 500.0))
+    assert not refused
+    np.testing.assert_allclose(tau, 1.0)  # 1000 Nm/s x 1 ms
+    for _ in range(200):
+        tau, _ = guard(np.full(7, 500.0))
+    np.testing.assert_allclose(tau, TORQUE_LIMITS)
+    held, refused = guard(np.array([np.nan, 0, 0, 0, 0, 0, 0]))
+    assert refused and guard.rejected == 1
+    np.testing.assert_allclose(held, TORQUE_LIMITS)
+    held, refused = guard(np.full(7, np.inf))
+    assert refused and guard.rejected == 2 and np.all(np.isfinite(held))
+
+
+@pytest.mark.parametrize(("kwargs", "message"), [
+    (dict(K_s=-1.0), "controller.K_s: must be > 0"),
+    (dict(K_v=[10, 10]), "controller.K_v: expected a number or 3 numbers, got 2"),
+    (dict(K_I=float("nan")), "controller.K_I: must be finite"),
+    (dict(k_f="one"), "controller.k_f: expected a number"),
+    (dict(B_d=[8] * 6), "controller.B_d: expected a number or 7 numbers"),
+    (dict(K_d=[4, 4, 4, 4, 2, 2, 0.0]), r"controller.K_d\[6\]: must be > 0"),
+])
+def test_bad_gains_are_named(kwargs, message):
+    with pytest.raises(ConfigError, match=message):
+        Gains.make(**kwargs)
