@@ -52,7 +52,8 @@ def main() -> None:
     print(f"model build (meshes cached)       {build_s * 1e3:8.1f} ms   "
           f"({plant.info.mesh_triangles} visual triangles)")
     q, dq = d.qpos.copy(), d.qvel.copy() + 0.1
-    print(f"pinocchio terms (M,C,g,J,Jdot dq) {median_us(lambda: robot.terms(q, dq), 5000):8.1f} us")
+    terms_us = median_us(lambda: robot.terms(q, dq), 5000)
+    print(f"pinocchio terms (M,C,g,J,Jdot dq) {terms_us:8.1f} us")
 
     def free_step():
         d.ctrl[:] = tau
@@ -80,7 +81,8 @@ def main() -> None:
     img = plant.render()
     print(f"render {img.shape[1]}x{img.shape[0]}                    "
           f"{median_us(plant.render, 60) / 1e3:8.2f} ms")
-    print(f"marker detection                  {median_us(lambda: detect_marker(img), 200) / 1e3:8.2f} ms")
+    detect_ms = median_us(lambda: detect_marker(img), 200) / 1e3
+    print(f"marker detection                  {detect_ms:8.2f} ms")
     both = median_us(lambda: detect_marker(plant.render()), 60) / 1e3
     print(f"render + detection                {both:8.2f} ms   "
           f"(30 fps: {both * 30 / 10:.1f} % of one core)")
@@ -92,12 +94,13 @@ def main() -> None:
     t0 = time.perf_counter()
     for _ in range(steps):
         if stream.due(plant.time):
-            stream.submit(plant.time, plant.render())
+            stream.submit(plant.time, detect_marker(plant.render()))
         plant.step(press_torque(robot, plant, 8.0))
         plant.wrist_force()
         plant.external_torque()
     wall = time.perf_counter() - t0
-    print(f"real-time factor, camera {plant.scene.camera.fps:.0f} fps      {args.seconds / wall:8.2f} x   "
+    fps = plant.scene.camera.fps
+    print(f"real-time factor, camera {fps:.0f} fps      {args.seconds / wall:8.2f} x   "
           f"({steps} steps in {wall:.2f} s)")
     plant.close()
 

@@ -105,13 +105,12 @@ class LawOutput:
     F_tilde: np.ndarray  # (3,) [N] F_e - F_d
     V: float  # [J] vision-subspace Lyapunov function 1/2 dx^T Lambda dx + 1/2 z p~^T K_s p~
     _J: np.ndarray = field(repr=False)
-    _Minv: np.ndarray = field(repr=False)
     _terms: DynamicsTerms = field(repr=False)
 
     @property
     def J_N(self) -> np.ndarray:
         """Dynamically consistent pseudo-inverse M^-1 J^T Lambda (7,3)."""
-        return self._Minv @ self._J.T @ self.Lambda
+        return self._terms.Minv @ self._J.T @ self.Lambda
 
     @property
     def N(self) -> np.ndarray:
@@ -121,58 +120,51 @@ class LawOutput:
     @property
     def Omega(self) -> np.ndarray:
         """Operational-space Coriolis matrix Lambda (J M^-1 C - Jdot) M^-1 J^T Lambda."""
-        t, Minv = self._terms, self._Minv
+        t, Minv = self._terms, self._terms.Minv
         return self.Lambda @ (self._J @ Minv @ t.C - t.dJ) @ Minv @ self._J.T @ self.Lambda
-
-
-def line_of_sight(D: np.ndarray, r3: np.ndarray) -> np.ndarray:
-    """zeta of Property 1: the normalised 3rd row of Z^-1, Z = [d_1, d_2, r_3].
-
-    That row is (d_1 x d_2)^T / det Z, and det Z = (d_1 x d_2) . r_3.
-    """
-    a, b = D[:, 0], D[:, 1]
-    n = np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2],
-                  a[0] * b[1] - a[1] * b[0]])
-    return n * (math.copysign(1.0, float(n @ r3)) / math.sqrt(float(n @ n)))
 
 
 def _law(terms: DynamicsTerms, meas: Measurements, ref: References, gains: Gains,
          camera: PinholeCamera, project_force: bool) -> LawOutput:
-    M, C, g, J = terms.M, terms.C, terms.g, terms.J
-    Minv = np.linalg.inv(M)
+    J, Minv, C, dq = terms.J, terms.Minv, terms.C, meas.dq
     JMinv = J @ Minv
     Lam = np.linalg.inv(JMinv @ J.T)  # Lambda = (J M^-1 J^T)^-1
-    dq = meas.dq
     dx = J @ dq  # (7)
 
-    # Property 1: D, zeta from the image (p measured, p_d the target)
-    R, r3 = camera.R, camera.R[2]
-    p = np.array([meas.p[0], meas.p[1], 1.0])
-    p_tilde = np.array([meas.p[0] - ref.p_d[0], meas.p[1] - ref.p_d[1], 0.0])
-    A = R - np.outer(p, r3)  # (4)
-    D = A.T + 0.5 * np.outer(r3, p_tilde)
-    zeta = line_of_sight(D, r3)
-    P_vision = np.eye(3) - np.outer(zeta, zeta)  # = Dbar^+ Dbar^T
+    # Property 1, from its proof: D = A^T + 1/2 r_3 p~^T = R^T - r_3 eta^T, eta = (p + p_d)/2;
+    # zeta, the normalised 3rd row of [d_1 d_2 r_3]^-1, is the unit ray R^-1 eta.
+    r3 = camera.R[2]
+    u, v = float(meas.p[0]), float(meas.p[1])
+    ud, vd = float(ref.p_d[0]), float(ref.p_d[1])
+    p_tilde = np.array([u - ud, v - vd, 0.0])
+    eta = np.array([0.5 * (u + ud), 0.5 * (v + vd), 1.0])
+    D = camera.R.T - r3[:, None] * eta
+    zeta = camera.R_inv @ eta
+    zeta /= math.sqrt(float(zeta @ zeta))
 
-    # Omega dx without forming Omega
-    w = Minv @ (J.T @ (Lam @ dx))
-    Omega_dx = Lam @ (JMinv @ (C @ w) - terms.dJ @ w)
+    # Terms premultiplied by Lambda: Jdot dq, J M^-1 tau_e and Omega dx, where
+    # Omega dx = Lambda (J M^-1 C - Jdot) w,  w = M^-1 J^T Lambda dx
+    Lam_dx = Lam @ dx
+    w = Minv @ (J.T @ Lam_dx)
+    lam_terms = Lam @ (terms.dJdq - terms.dJ @ w + JMinv @ (meas.tau_e + C @ w))
 
     F_tilde = meas.F_e - ref.F_d
     force_term = gains.k_f * (zeta * (zeta @ F_tilde) if project_force else F_tilde)
-    F_c = (-Lam @ terms.dJdq - Lam @ (JMinv @ meas.tau_e) - gains.K_v * dx - Omega_dx
-           - force_term - D @ (gains.K_s * p_tilde) - P_vision @ (gains.K_I * dx))  # (13)
+    KI_dx = gains.K_I * dx
+    vision_damping = KI_dx - zeta * (zeta @ KI_dx)  # Dbar^+ Dbar^T K_I dx
+    F_c = (-lam_terms - gains.K_v * dx - force_term - D @ (gains.K_s * p_tilde)
+           - vision_damping)  # (13)
 
     # (10) with q~ = q - q_d, M_d = M, dq_d = ddq_d = 0:  M N tau_n = -N^T (B_d dq + K_d q~)
     h = gains.B_d * dq + gains.K_d * (meas.q - ref.q_d)
     tau_null = J.T @ (Lam @ (JMinv @ h)) - h
 
-    tau = J.T @ F_c + tau_null + C @ dq + g  # (8)
+    tau = J.T @ F_c + tau_null + C @ dq + terms.g  # (8)
 
-    z = float(r3 @ terms.x + camera.t[2])
-    V = 0.5 * float(dx @ Lam @ dx) + 0.5 * z * float(p_tilde @ (gains.K_s * p_tilde))
+    z = float(r3 @ terms.x) + float(camera.t[2])
+    V = 0.5 * float(dx @ Lam_dx) + 0.5 * z * float(p_tilde @ (gains.K_s * p_tilde))
     return LawOutput(tau=tau, F_c=F_c, tau_null=tau_null, D=D, zeta=zeta, Lambda=Lam, dx=dx,
-                     p_tilde=p_tilde, F_tilde=F_tilde, V=V, _J=J, _Minv=Minv, _terms=terms)
+                     p_tilde=p_tilde, F_tilde=F_tilde, V=V, _J=J, _terms=terms)
 
 
 def hvfc(terms: DynamicsTerms, meas: Measurements, ref: References, gains: Gains,
@@ -216,15 +208,17 @@ class TorqueGuard:
                  initial: np.ndarray) -> None:
         self.limits = np.asarray(limits, float)
         self.max_delta = rate_limit * dt
+        self._neg_limits = -self.limits
         self.last = np.clip(np.asarray(initial, float), -self.limits, self.limits)
         self.rejected = 0  # non-finite commands so far
 
     def __call__(self, tau_cmd: np.ndarray) -> tuple[np.ndarray, bool]:
         """(torque to apply, whether the command was refused as non-finite)."""
-        if not np.all(np.isfinite(tau_cmd)):
+        if not math.isfinite(float(tau_cmd @ tau_cmd)):  # any NaN or inf
             self.rejected += 1
             return self.last.copy(), True
-        tau = np.clip(tau_cmd, self.last - self.max_delta, self.last + self.max_delta)
-        tau = np.clip(tau, -self.limits, self.limits)
+        lo = np.maximum(self.last - self.max_delta, self._neg_limits)
+        hi = np.minimum(self.last + self.max_delta, self.limits)
+        tau = np.minimum(np.maximum(tau_cmd, lo), hi)
         self.last = tau
         return tau.copy(), False

@@ -294,6 +294,7 @@ class Plant:
         self._camera = m.camera(CAMERA).id
         self._surface_geom = m.geom(SURFACE).id
         self._marker_geom = m.geom(MARKER).id
+        self._contact_pair = sorted((self._marker_geom, self._surface_geom))
         self._robot_bodies = {m.body(f"panda_link{i}").id for i in range(8)}
         self._robot_bodies |= {i for i in range(m.nbody)
                                if m.body_rootid[i] == m.body("panda_link0").id}
@@ -437,12 +438,12 @@ class Plant:
         return tau
 
     def in_contact(self) -> bool:
-        d = self.data
-        for i in range(d.ncon):
-            g = {d.contact[i].geom1, d.contact[i].geom2}
-            if g == {self._marker_geom, self._surface_geom}:
-                return True
-        return False
+        """Whether the marker touches the surface (the simulator's truth)."""
+        if self.data.ncon == 0:
+            return False
+        pairs = np.sort(self.data.contact.geom, axis=1)
+        return bool(np.any((pairs[:, 0] == self._contact_pair[0])
+                           & (pairs[:, 1] == self._contact_pair[1])))
 
     # -- camera --------------------------------------------------------------------------
     def camera_model(self) -> PinholeCamera:

@@ -34,6 +34,7 @@ class DynamicsTerms:
     """Model terms at (q, dq); J is the tool tip's translational Jacobian in the world frame."""
 
     M: np.ndarray  # (7,7) [kg m^2] joint-space inertia
+    Minv: np.ndarray  # (7,7) its inverse (Pinocchio's ABA-based computeMinverse)
     C: np.ndarray  # (7,7) Coriolis/centripetal matrix, C dq = Coriolis torque
     g: np.ndarray  # (7,)  [Nm] gravity torque
     J: np.ndarray  # (3,7) [m/rad] tool-tip translational Jacobian
@@ -86,6 +87,7 @@ class PandaModel:
     def terms(self, q: np.ndarray, dq: np.ndarray) -> DynamicsTerms:
         m, d, f = self.model, self.data, self.tool_frame_id
         M = pin.crba(m, d, q).copy()  # Pinocchio 4 returns it symmetric (tested vs MuJoCo)
+        Minv = pin.computeMinverse(m, d, q).copy()  # full, symmetric (tested)
         C = pin.computeCoriolisMatrix(m, d, q, dq).copy()
         g = pin.computeGeneralizedGravity(m, d, q).copy()
         pin.computeJointJacobiansTimeVariation(m, d, q, dq)  # also kinematics at (q, dq)
@@ -94,7 +96,7 @@ class PandaModel:
         J = pin.getFrameJacobian(m, d, f, pin.LOCAL_WORLD_ALIGNED)[:3].copy()
         dJ = pin.getFrameJacobianTimeVariation(m, d, f, pin.LOCAL_WORLD_ALIGNED)[:3].copy()
         dJdq = pin.getFrameClassicalAcceleration(m, d, f, pin.LOCAL_WORLD_ALIGNED).linear.copy()
-        return DynamicsTerms(M=M, C=C, g=g, J=J, dJ=dJ, dJdq=dJdq, x=x)
+        return DynamicsTerms(M=M, Minv=Minv, C=C, g=g, J=J, dJ=dJ, dJdq=dJdq, x=x)
 
     # -- kinematics ------------------------------------------------------------------------
     def tool_position(self, q: np.ndarray) -> np.ndarray:

@@ -98,9 +98,8 @@ class CameraStream:
         """True when frame `next_index` should be exposed at simulated time t."""
         return t + 1e-9 >= self._next_index * self.period
 
-    def submit(self, t: float, image: np.ndarray) -> Frame:
-        """Process the frame exposed at t (detection, noise) and queue it for delivery."""
-        det = detect_marker(image)
+    def submit(self, t: float, det: Detection, image: np.ndarray | None = None) -> Frame:
+        """Queue the frame exposed at t, with its detection (noise added here)."""
         if det.found and self.noise_px > 0.0:
             det = Detection(True, det.pixel + self._rng.normal(0.0, self.noise_px, 2),
                             det.area_px, det.circularity)

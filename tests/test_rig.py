@@ -48,6 +48,7 @@ def test_pinocchio_matches_mujoco_at_random_states(plant, robot):
                           ("x", t.x, x), ("J", t.J, J), ("Jdot", t.dJ, dJ),
                           ("Jdot dq", t.dJdq, dJ @ dq)):
             worst[key] = max(worst[key], float(np.max(np.abs(a - b))))
+        np.testing.assert_allclose(t.Minv @ M, np.eye(7), atol=1e-8)
     assert max(worst.values()) < 1e-8, worst
     plant.reset()
 

@@ -1,0 +1,63 @@
+"""The `hvfc` command: `hvfc run SCENARIO.toml ...` (headless) and `hvfc serve` (the web app)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+
+def _run(args: argparse.Namespace) -> int:
+    from .runner import run
+    from .scenario import load_scenario
+
+    scenario = load_scenario(args.scenario)
+    metrics = run(scenario, vision=args.vision, law=args.law, duration=args.duration,
+                  out=args.out)
+    print(json.dumps(metrics))
+    return 0
+
+
+def _serve(args: argparse.Namespace) -> int:
+    from .app import serve
+
+    serve(scenario_path=args.scenario, host=args.host, port=args.port)
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="hvfc", description=__doc__.splitlines()[0])
+    sub = ap.add_subparsers(dest="command", required=True)
+    r = sub.add_parser("run", help="run a scenario headless, as fast as possible")
+    r.add_argument("scenario", help="scenario TOML file (see assets/scenarios/)")
+    r.add_argument("--law", choices=("hvfc", "pvfc"), default=None,
+                   help="override the scenario's controller.law")
+    r.add_argument("--vision", choices=("render", "project"), default="render",
+                   help="render: OpenCV on the rendered image; project: exact projection")
+    r.add_argument("--duration", type=float, default=None, help="[s] simulated")
+    r.add_argument("--out", default=None, help="folder for metrics.json, log.npz, log.csv")
+    r.set_defaults(func=_run)
+    s = sub.add_parser("serve", help="start the browser teleoperation app")
+    s.add_argument("--scenario", default=None, help="scenario TOML (default: the default one)")
+    s.add_argument("--host", default="127.0.0.1")
+    s.add_argument("--port", type=int, default=8080)
+    s.set_defaults(func=_serve)
+    return ap
+
+
+def main(argv: list[str] | None = None) -> int:
+    from .scene import ConfigError
+
+    args = build_parser().parse_args(argv)
+    try:
+        return args.func(args)
+    except ConfigError as exc:
+        print(f"hvfc: error: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,262 @@
+"""The control loop: one tick at 1 kHz of simulated time, and the log it writes.
+
+    plant --q, dq, F_e, tau_e--> sensors; plant --image @ fps--> vision --> p
+    model (Pinocchio) --M, C, g, J, Jdot--> law (pure) --tau_cmd--> guard --tau--> plant
+
+The loop alone owns the plant. Other threads talk to it through `submit(command)`: a
+command is a function of the loop, applied at the start of the next tick. `snapshot()`
+returns an immutable summary of the last tick for displays.
+"""
+
+from __future__ import annotations
+
+import collections
+import json
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from .camera import PinholeCamera
+from .control import LAWS, Gains, LawOutput, Measurements, References, TorqueGuard, desired_force
+from .plant import Plant
+from .robot import TOOL_OFFSET, TOOL_PARENT_FRAME, TORQUE_LIMITS, TORQUE_RATE_LIMIT, PandaModel
+from .scenario import Scenario
+from .vision import CameraStream, Detection, detect_marker
+
+VISION_MODES = ("render", "project")
+Command = Callable[["Loop"], None]
+
+
+@dataclass(frozen=True)
+class Snapshot:
+    """What a display needs of one tick (copies, safe to hand to another thread)."""
+
+    t: float  # [s] simulated
+    q: np.ndarray
+    p_meas: np.ndarray | None  # [px] the latest detection (None when lost)
+    p_true: np.ndarray  # [px] the tool tip's true pixel
+    p_d: np.ndarray  # [px]
+    F_e: np.ndarray  # [N] world
+    F_d: np.ndarray  # [N] world
+    tau_h: np.ndarray  # [Nm] interaction torque tau_e + J^T F_e
+    tau: np.ndarray  # [Nm] applied
+    zeta: np.ndarray  # line of sight of the force loop
+    V: float  # vision-subspace Lyapunov function
+    x: np.ndarray  # [m] tool tip
+    in_contact: bool  # the controller's view: ||F_e|| above the threshold
+    frame_index: int  # of the latest camera frame
+    law: str
+    gains: Gains
+    f_d: float
+    refused_commands: int  # non-finite torques held by the guard
+
+
+LOG_FIELDS = {  # name -> width per step
+    "t": 1, "q": 7, "dq": 7, "p_meas": 2, "p_true": 2, "p_d": 2, "F_e": 3, "F_d": 3,
+    "tau_e": 7, "tau_cmd": 7, "tau": 7, "zeta": 3, "V": 1, "f_d_ref": 1, "tau_h": 7,
+    "contact": 1,
+}
+
+
+class Log:
+    """Preallocated per-step arrays; `save` writes log.npz and log.csv."""
+
+    def __init__(self, capacity: int) -> None:
+        self.n = 0
+        self.data = {k: np.full((capacity, w), np.nan) for k, w in LOG_FIELDS.items()}
+
+    def append(self, **row) -> None:
+        i = self.n
+        if i >= len(self.data["t"]):
+            for k, arr in self.data.items():
+                self.data[k] = np.concatenate([arr, np.full_like(arr, np.nan)])
+        for k, v in row.items():
+            self.data[k][i] = v
+        self.n = i + 1
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        return {k: (v[: self.n, 0] if v.shape[1] == 1 else v[: self.n])
+                for k, v in self.data.items()}
+
+    def save(self, out_dir, meta: dict) -> None:
+        import pathlib
+
+        out = pathlib.Path(out_dir)
+        out.mkdir(parents=True, exist_ok=True)
+        arrays = self.arrays()
+        np.savez_compressed(out / "log.npz", meta=np.array(json.dumps(meta)), **arrays)
+        header, cols = [], []
+        for k, v in arrays.items():
+            v2 = v.reshape(self.n, -1)
+            header += [k] if v2.shape[1] == 1 else [f"{k}_{j}" for j in range(v2.shape[1])]
+            cols.append(v2)
+        np.savetxt(out / "log.csv", np.hstack(cols), delimiter=",", header=",".join(header),
+                   comments="", fmt="%.9g")
+
+
+class Loop:
+    """The tick, the references, and the command/snapshot pair."""
+
+    def __init__(self, scenario: Scenario, vision: str = "render", law: str | None = None,
+                 plant: Plant | None = None, log: bool = True) -> None:
+        if vision not in VISION_MODES:
+            raise ValueError(f"vision: expected one of {VISION_MODES}, got {vision!r}")
+        law = law or scenario.law
+        if law not in LAWS:
+            raise ValueError(f"law: expected one of {tuple(LAWS)}, got {law!r}")
+        self.scenario = scenario
+        self.vision = vision
+        self.plant = plant or Plant(scenario.scene)
+        self.robot = PandaModel()
+        self.dt = self.plant.dt
+        cam = scenario.scene.camera
+        # The controller's calibration of the camera (here: exact).
+        self.camera = PinholeCamera.from_pose(cam.position, cam.look_at, cam.fovy_deg,
+                                              cam.width, cam.height)
+        self.law_name = law
+        self.gains = scenario.gains
+        self.f_d = scenario.force.f_d
+        self.q_d = scenario.q_d
+        self._commands: collections.deque[Command] = collections.deque()
+        self.log = Log(int(math.ceil(scenario.duration / self.dt)) + 2) if log else None
+        self.reset()
+
+    # -- commands ------------------------------------------------------------------------
+    def submit(self, command: Command) -> None:
+        """Queue `command(loop)` for the start of the next tick (thread-safe)."""
+        self._commands.append(command)
+
+    def _apply_commands(self) -> None:
+        while self._commands:
+            self._commands.popleft()(self)
+
+    # -- state ---------------------------------------------------------------------------
+    def reset(self) -> None:
+        """Back to the scenario's start (plant, camera, references, guard)."""
+        self.plant.reset()
+        self.stream = CameraStream(self.scenario.scene.camera, seed=self.scenario.seed)
+        t0 = self.robot.terms(self.plant.data.qpos, self.plant.data.qvel)
+        self.guard = TorqueGuard(TORQUE_LIMITS, TORQUE_RATE_LIMIT, self.dt, t0.g)
+        tgt = self.scenario.target
+        start_pixel = self.camera.project(t0.x)[:2]
+        self.p_d_fixed = np.array(tgt.pixel) if tgt.pixel is not None else start_pixel
+        self.ellipse = tgt if tgt.is_ellipse else None
+        self._p_last: np.ndarray | None = None
+        self.marker_lost_frames = 0
+        self._last_frame_index = -1
+        self._contact = False
+        self._no_contact_ticks = 0
+        self._f_ref = 0.0
+        self.steps = 0
+        self.last: LawOutput | None = None
+        self._snapshot: Snapshot | None = None
+        if self.log is not None:
+            self.log.n = 0
+
+    def target(self, t: float) -> np.ndarray:
+        return self.ellipse.ellipse(t) if self.ellipse is not None else self.p_d_fixed
+
+    def _force_reference(self, F_e: np.ndarray, zeta: np.ndarray) -> float:
+        """f_d shaped for a gentle touch: before contact the push along zeta is limited to
+        K_v v_approach / k_f (terminal speed v_approach); after first contact it rises to
+        f_d at `ramp` N/s. Contact lost for 50 ms returns to the approach."""
+        fc = self.scenario.force
+        mag = float(np.linalg.norm(F_e))
+        if mag > fc.contact_threshold:
+            self._contact, self._no_contact_ticks = True, 0
+        elif self._contact:
+            self._no_contact_ticks += 1
+            if self._no_contact_ticks * self.dt > 0.05:
+                self._contact = False
+        k_v = float(zeta @ (self.gains.K_v * zeta))
+        f_approach = min(self.f_d, k_v * fc.approach_speed / self.gains.k_f)
+        if not self._contact:
+            self._f_ref = f_approach
+        else:
+            self._f_ref = min(self.f_d, max(self._f_ref, f_approach) + fc.ramp * self.dt)
+        return self._f_ref
+
+    def _apply_disturbances(self, t: float) -> None:
+        active = [d for d in self.scenario.disturbances if d.start <= t < d.stop]
+        if active:
+            d = active[-1]
+            self.plant.set_disturbance(d.link_name, np.array(d.force))
+        elif self.scenario.disturbances:
+            self.plant.set_disturbance(None)
+
+    # -- the tick ------------------------------------------------------------------------
+    def tick(self) -> None:
+        self._apply_commands()
+        plant, robot = self.plant, self.robot
+        t = plant.time
+        if self.scenario.disturbances:
+            self._apply_disturbances(t)
+        q, dq = plant.data.qpos.copy(), plant.data.qvel.copy()
+        F_e, tau_e = plant.wrist_force(), plant.external_torque()
+        terms = robot.terms(q, dq)
+        p_true = self.camera.project(terms.x)[:2]
+
+        if self.stream.due(t):
+            if self.vision == "render":
+                det = detect_marker(plant.render())
+            else:
+                det = Detection(True, p_true.copy())
+            self.stream.submit(t, det)
+        frame = self.stream.latest(t)
+        p_meas = None
+        if frame is not None:
+            if frame.detection.found:
+                p_meas = frame.detection.pixel
+                self._p_last = p_meas
+            elif frame.index != self._last_frame_index:
+                self.marker_lost_frames += 1
+            self._last_frame_index = frame.index
+        p_d = self.target(t)
+        p = self._p_last if self._p_last is not None else p_d  # no sight yet: no vision term
+
+        zeta = self.camera.ray(0.5 * (p + p_d))  # = the law's zeta (Property 1)
+        f_ref = self._force_reference(F_e, zeta)
+        direction = self.scenario.force.direction
+        F_d = desired_force(F_e, zeta, f_ref, None if direction is None else np.array(direction))
+
+        out = LAWS[self.law_name](terms, Measurements(q, dq, p, F_e, tau_e),
+                                  References(p_d, F_d, self.q_d), self.gains, self.camera)
+        tau, _ = self.guard(out.tau)
+        plant.step(tau)
+        self.last = out
+        self.steps += 1
+        if self.log is not None:
+            self.log.append(t=t, q=q, dq=dq, p_meas=p_meas if p_meas is not None else np.nan,
+                            p_true=p_true, p_d=p_d, F_e=F_e, F_d=F_d, tau_e=tau_e,
+                            tau_cmd=out.tau, tau=tau, zeta=out.zeta, V=out.V, f_d_ref=f_ref,
+                            tau_h=tau_e + terms.J.T @ F_e, contact=plant.in_contact())
+        self._tick_state = (t, q, p_meas, p_true, p_d, F_e, F_d, tau_e, tau, terms, frame)
+
+    def snapshot(self) -> Snapshot | None:
+        """A summary of the last tick (built on demand, so the 1 kHz tick stays lean)."""
+        if self.last is None:
+            return None
+        t, q, p_meas, p_true, p_d, F_e, F_d, tau_e, tau, terms, frame = self._tick_state
+        return Snapshot(
+            t=t, q=q, p_meas=None if p_meas is None else p_meas.copy(), p_true=p_true,
+            p_d=np.array(p_d, float), F_e=F_e, F_d=F_d, tau_h=tau_e + terms.J.T @ F_e,
+            tau=tau, zeta=self.last.zeta, V=self.last.V, x=terms.x, in_contact=self._contact,
+            frame_index=-1 if frame is None else frame.index, law=self.law_name,
+            gains=self.gains, f_d=self.f_d, refused_commands=self.guard.rejected)
+
+    def meta(self) -> dict:
+        """Everything needed to recompute tau_cmd from the log."""
+        cam, sc = self.camera, self.scenario
+        return dict(
+            K=cam.K.tolist(), cRb=cam.cRb.tolist(), ctb=cam.ctb.tolist(),
+            width=cam.width, height=cam.height, gains=self.gains.as_dict(),
+            q_d=self.q_d.tolist(), law=self.law_name, f_d=self.f_d, dt=self.dt,
+            urdf=str(self.robot.urdf), tool_parent_frame=TOOL_PARENT_FRAME,
+            tool_offset=TOOL_OFFSET.tolist(), vision=self.vision,
+            fps=sc.scene.camera.fps, latency_frames=sc.scene.camera.latency_frames,
+            force_direction=sc.force.direction,
+            surface_point=list(sc.scene.surface.point),
+            surface_normal=sc.scene.surface.normal.tolist(),
+            friction=sc.scene.surface.friction, stiffness=sc.scene.surface.stiffness)

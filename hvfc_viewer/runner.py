@@ -1,0 +1,78 @@
+"""Headless runs of a scenario: as fast as the machine allows, with metrics and logs."""
+
+from __future__ import annotations
+
+import json
+import pathlib
+import time
+
+import numpy as np
+
+from .loop import Loop
+from .scenario import Scenario
+
+FINAL_WINDOW = 0.5  # [s] the "final" errors are means over the run's last half second
+GRAZING = 0.5  # |zeta . n| below this: the force loop may flutter (the paper's notes)
+
+
+def compute_metrics(loop: Loop, wall_s: float) -> dict:
+    a = loop.log.arrays()
+    sc = loop.scenario
+    t = a["t"]
+    after = t >= sc.metrics_start
+    if not after.any():
+        after = np.ones_like(t, bool)
+    final = t >= t[-1] - FINAL_WINDOW
+    e_px = np.linalg.norm(a["p_true"] - a["p_d"], axis=1)
+    e_f = np.abs(np.linalg.norm(a["F_e"], axis=1) - loop.f_d)
+    n = np.array(sc.scene.surface.normal)
+    cam = loop.camera
+    width = max(cam.width, cam.height)
+    finite = bool(np.all(np.isfinite(a["tau"])) and np.all(np.isfinite(a["q"])))
+    zeta_n_min = np.min(np.abs(a["zeta"][after] @ n))
+    diverged = (not finite or loop.guard.rejected > 0 or bool(np.nanmax(e_px[after]) > width / 2))
+    return {
+        "pixel_error_final_px": float(np.mean(e_px[final])),
+        "pixel_error_rms_px": float(np.sqrt(np.mean(e_px[after] ** 2))),
+        "pixel_error_max_px": float(np.max(e_px[after])),
+        "force_error_final_N": float(np.mean(e_f[final])),
+        "force_error_max_N": float(np.max(e_f[after])),
+        "force_max_N": float(np.max(np.linalg.norm(a["F_e"], axis=1))),
+        "contact_fraction": float(np.mean(a["contact"][after])),
+        "tau_h_max_Nm": float(np.max(np.linalg.norm(a["tau_h"][after], axis=1))),
+        "tau_max_Nm": float(np.max(np.abs(a["tau"]))),
+        "tau_max_ratio": float(np.max(np.abs(a["tau"]) / np.abs(loop.guard.limits))),
+        "zeta_dot_n_min": float(zeta_n_min),
+        "grazing": bool(zeta_n_min < GRAZING),
+        "marker_lost_frames": int(loop.marker_lost_frames),
+        "refused_commands": int(loop.guard.rejected),
+        "diverged": bool(diverged),
+        "real_time_factor": float(t[-1] + loop.dt) / wall_s if wall_s > 0 else float("inf"),
+        "steps": int(loop.steps),
+        "law": loop.law_name,
+        "vision": loop.vision,
+    }
+
+
+def run(scenario: Scenario, vision: str = "render", law: str | None = None,
+        duration: float | None = None, out: str | pathlib.Path | None = None) -> dict:
+    """Run `scenario` headless; write metrics.json, log.npz, log.csv to `out` if given."""
+    if duration is not None:
+        import dataclasses
+
+        scenario = dataclasses.replace(scenario, duration=float(duration))
+    loop = Loop(scenario, vision=vision, law=law)
+    steps = int(round(scenario.duration / loop.dt))
+    t0 = time.perf_counter()
+    try:
+        for _ in range(steps):
+            loop.tick()
+        wall = time.perf_counter() - t0
+        metrics = compute_metrics(loop, wall)
+        if out is not None:
+            out = pathlib.Path(out)
+            loop.log.save(out, loop.meta())
+            (out / "metrics.json").write_text(json.dumps(metrics, indent=2))
+    finally:
+        loop.plant.close()
+    return metrics

@@ -1,0 +1,212 @@
+"""Scenario files: TOML -> frozen, validated dataclasses.
+
+Every key is optional; the defaults are the default scene and the paper's gains. Unknown
+keys, wrong types and out-of-range values raise `ConfigError` naming the key (and, for
+unknown keys, listing the valid ones). Units: see `assets/scenarios/default.toml`.
+"""
+
+from __future__ import annotations
+
+import pathlib
+from dataclasses import dataclass, field
+
+import numpy as np
+import tomllib
+
+from .control import PAPER_GAINS, Gains
+from .robot import Q0_DEG
+from .scene import CameraConfig, ConfigError, SceneConfig, SurfaceConfig, number, vector
+
+LAW_NAMES = ("hvfc", "pvfc")
+
+
+@dataclass(frozen=True)
+class ForceConfig:
+    f_d: float = 8.0  # [N] desired contact force magnitude
+    direction: tuple[float, float, float] | None = None  # None: "measured" (Remark 2)
+    approach_speed: float = 0.03  # [m/s] speed along zeta before contact
+    ramp: float = 20.0  # [N/s] rise of the force reference after first contact
+    contact_threshold: float = 1.0  # [N] ||F_e|| above which the tool counts as in contact
+
+
+@dataclass(frozen=True)
+class TargetConfig:
+    pixel: tuple[float, float] | None = None  # fixed p_d; None: the tip's pixel at t = 0
+    ellipse_p1: tuple[float, float] | None = None  # Case 1 ellipse, when both are given
+    ellipse_p2: tuple[float, float] | None = None
+    ellipse_omega: float = 0.5  # [rad/s]
+    ellipse_minor_px: float = 50.0  # [px] minor half-axis
+    start: float = 0.0  # [s] when the ellipse starts (before: its first point)
+
+    @property
+    def is_ellipse(self) -> bool:
+        return self.ellipse_p1 is not None
+
+    def ellipse(self, t: float) -> np.ndarray:
+        """The paper's Case 1 path: a = (p1 - p2)/2, b = (p1 + p2)/2."""
+        p1, p2 = np.array(self.ellipse_p1), np.array(self.ellipse_p2)
+        a, b = (p1 - p2) / 2, (p1 + p2) / 2
+        s = self.ellipse_omega * max(0.0, t - self.start)
+        k = self.ellipse_minor_px / np.linalg.norm(a)
+        return np.array([b[0] + a[0] * np.cos(s) + k * a[1] * np.sin(s),
+                         b[1] + a[1] * np.cos(s) - k * a[0] * np.sin(s)])
+
+
+@dataclass(frozen=True)
+class Disturbance:
+    link: int = 5  # panda_link<k>
+    force: tuple[float, float, float] = (0.0, 0.0, 0.0)  # [N] world
+    start: float = 4.0  # [s]
+    stop: float = 7.0  # [s]
+
+    @property
+    def link_name(self) -> str:
+        return f"panda_link{self.link}"
+
+
+@dataclass(frozen=True)
+class Scenario:
+    duration: float = 10.0  # [s] simulated
+    scene: SceneConfig = field(default_factory=SceneConfig)
+    law: str = "hvfc"
+    gains: Gains = field(default_factory=Gains.make)
+    q_d_deg: tuple[float, ...] | None = None  # nullspace rest posture; None: q0
+    force: ForceConfig = field(default_factory=ForceConfig)
+    target: TargetConfig = field(default_factory=TargetConfig)
+    disturbances: tuple[Disturbance, ...] = ()
+    metrics_start: float = 3.0  # [s]
+    seed: int = 0
+
+    @property
+    def q_d(self) -> np.ndarray:
+        return np.deg2rad(np.array(self.q_d_deg if self.q_d_deg is not None
+                                   else self.scene.q0_deg))
+
+
+# -- parsing ------------------------------------------------------------------------------
+_TABLES = {
+    "robot": ("q0_deg",),
+    "camera": ("position", "look_at", "fovy_deg", "width", "height", "fps", "latency_frames",
+               "noise_px"),
+    "surface": ("point", "rpy_deg", "size", "stiffness", "damping_ratio", "friction"),
+    "controller": ("law", "K_s", "K_v", "K_I", "k_f", "B_d", "K_d", "q_d_deg"),
+    "force": ("f_d", "direction", "approach_speed", "ramp", "contact_threshold"),
+    "target": ("pixel", "ellipse_p1", "ellipse_p2", "ellipse_omega", "ellipse_minor_px",
+               "start"),
+    "disturbance": ("link", "force", "start", "stop"),
+    "metrics": ("start",),
+}
+_TOP = ("duration", "seed")
+
+
+def _check_keys(where: str, table, valid) -> dict:
+    if not isinstance(table, dict):
+        raise ConfigError(f"{where}: expected a table, got {table!r}")
+    for key in table:
+        if key not in valid:
+            raise ConfigError(f"unknown key {key!r} in {where}; valid keys: {', '.join(valid)}")
+    return table
+
+
+def _law(value) -> str:
+    if value not in LAW_NAMES:
+        raise ConfigError(f"controller.law: expected one of {LAW_NAMES}, got {value!r}")
+    return value
+
+
+def scenario_from_dict(doc: dict) -> Scenario:
+    _check_keys("the scenario", doc, _TOP + tuple(_TABLES))
+    t = {name: _check_keys(f"[{name}]", doc.get(name, {}), keys)
+         for name, keys in _TABLES.items() if name != "disturbance"}
+    scene = SceneConfig(q0_deg=t["robot"].get("q0_deg", Q0_DEG),
+                        surface=SurfaceConfig(**t["surface"]), camera=CameraConfig(**t["camera"]))
+    c = dict(t["controller"])
+    law = _law(c.pop("law", "hvfc"))
+    q_d = c.pop("q_d_deg", None)
+    gains = Gains.make(**{k: c.get(k, PAPER_GAINS[k]) for k in PAPER_GAINS})
+
+    f = t["force"]
+    direction = f.get("direction", "measured")
+    if isinstance(direction, str):
+        if direction != "measured":
+            raise ConfigError(f"force.direction: expected \"measured\" or [x, y, z], "
+                              f"got {direction!r}")
+        direction = None
+    else:
+        d = np.array(vector("force.direction", direction, 3))
+        if np.linalg.norm(d) < 1e-9:
+            raise ConfigError("force.direction: must not be the zero vector")
+        direction = tuple(d / np.linalg.norm(d))
+    force = ForceConfig(
+        f_d=number("force.f_d", f.get("f_d", 8.0), 0.0, 200.0, lo_open=True),
+        direction=direction,
+        approach_speed=number("force.approach_speed", f.get("approach_speed", 0.03), 0.0, 1.0,
+                              lo_open=True),
+        ramp=number("force.ramp", f.get("ramp", 20.0), 0.0, 1e5, lo_open=True),
+        contact_threshold=number("force.contact_threshold", f.get("contact_threshold", 1.0),
+                                 0.0, 50.0, lo_open=True))
+
+    g = t["target"]
+    p1, p2 = g.get("ellipse_p1"), g.get("ellipse_p2")
+    if (p1 is None) != (p2 is None):
+        raise ConfigError("target: give both ellipse_p1 and ellipse_p2, or neither")
+    if p1 is not None and "pixel" in g:
+        raise ConfigError("target: give either pixel or the ellipse, not both")
+    if p1 is not None and np.allclose(p1, p2):
+        raise ConfigError("target.ellipse_p2: must differ from ellipse_p1")
+    target = TargetConfig(
+        pixel=vector("target.pixel", g["pixel"], 2) if "pixel" in g else None,
+        ellipse_p1=vector("target.ellipse_p1", p1, 2) if p1 is not None else None,
+        ellipse_p2=vector("target.ellipse_p2", p2, 2) if p2 is not None else None,
+        ellipse_omega=number("target.ellipse_omega", g.get("ellipse_omega", 0.5), -10, 10),
+        ellipse_minor_px=number("target.ellipse_minor_px", g.get("ellipse_minor_px", 50.0),
+                                0.0, 5000.0),
+        start=number("target.start", g.get("start", 0.0), 0.0))
+    for name in ("pixel", "ellipse_p1", "ellipse_p2"):
+        px = getattr(target, name)
+        cam = scene.camera
+        if px is not None and not (0 <= px[0] <= cam.width - 1 and 0 <= px[1] <= cam.height - 1):
+            raise ConfigError(f"target.{name}: {list(px)} is outside the "
+                              f"{cam.width}x{cam.height} image")
+
+    raw = doc.get("disturbance", [])
+    if isinstance(raw, dict):
+        raw = [raw]
+    if not isinstance(raw, list):
+        raise ConfigError("[[disturbance]]: expected an array of tables")
+    dists = []
+    for i, dd in enumerate(raw):
+        dd = _check_keys(f"[[disturbance]] #{i + 1}", dd, _TABLES["disturbance"])
+        where = f"disturbance[{i}]"
+        start = number(f"{where}.start", dd.get("start", 4.0), 0.0)
+        stop = number(f"{where}.stop", dd.get("stop", 7.0), 0.0)
+        if stop <= start:
+            raise ConfigError(f"{where}.stop: must be after start ({start}), got {stop}")
+        dists.append(Disturbance(
+            link=number(f"{where}.link", dd.get("link", 5), 1, 7, integer=True),
+            force=vector(f"{where}.force", dd.get("force", (0.0, 0.0, 0.0)), 3),
+            start=start, stop=stop))
+
+    return Scenario(
+        duration=number("duration", doc.get("duration", 10.0), 0.0, 3600.0, lo_open=True),
+        scene=scene, law=law, gains=gains,
+        q_d_deg=vector("controller.q_d_deg", q_d, 7) if q_d is not None else None,
+        force=force, target=target, disturbances=tuple(dists),
+        metrics_start=number("metrics.start", t["metrics"].get("start", 3.0), 0.0),
+        seed=number("seed", doc.get("seed", 0), 0, 2**31, integer=True))
+
+
+def load_scenario(path: str | pathlib.Path) -> Scenario:
+    path = pathlib.Path(path)
+    try:
+        text = path.read_text()
+    except OSError as exc:
+        raise ConfigError(f"cannot read scenario {path}: {exc.strerror}") from None
+    try:
+        doc = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{path}: not valid TOML: {exc}") from None
+    try:
+        return scenario_from_dict(doc)
+    except TypeError as exc:  # e.g. a table where a value belongs
+        raise ConfigError(f"{path}: {exc}") from None
