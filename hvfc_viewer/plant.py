@@ -300,6 +300,7 @@ class Plant:
                                if m.body_rootid[i] == m.body("panda_link0").id}
         self._disturbance: tuple[int, np.ndarray, np.ndarray] | None = None
         self._renderer: mujoco.Renderer | None = None
+        self.last_image: np.ndarray | None = None
         self._seg_renderer: mujoco.Renderer | None = None
         self._scene_option = mujoco.MjvOption()
         for g in range(6):
@@ -462,7 +463,8 @@ class Plant:
             cam = self.scene.camera
             self._renderer = mujoco.Renderer(self.model, cam.height, cam.width)
         self._renderer.update_scene(self.data, self._camera, self._scene_option)
-        return self._renderer.render()
+        self.last_image = self._renderer.render()  # kept for displays: the frame vision saw
+        return self.last_image
 
     def marker_visible_fraction(self) -> float:
         """Share of the marker's projected disc that the camera sees (segmentation render).

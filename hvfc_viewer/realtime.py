@@ -1,0 +1,214 @@
+"""The control loop in a background thread, paced to wall-clock time.
+
+`RealtimeRunner` owns the `Loop` (and so the plant): it alone calls `tick()`. Other
+threads steer it with commands (`submit`, or the typed helpers below), applied at the
+start of the next tick, and read `latest()`: an immutable `Published` record the runner
+replaces about 30 times a second. The runner never waits for its readers.
+
+Pacing: simulated time follows wall-clock time. When the machine cannot keep up, the
+runner drops the deficit (it runs slower than real time instead of bursting to catch up)
+and says so in `Published.behind`.
+"""
+
+from __future__ import annotations
+
+import collections
+import threading
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from .loop import Loop, Snapshot
+
+MAX_LAG = 0.1  # [s] behind wall clock by more than this: drop the deficit
+RTF_WINDOW = 1.0  # [s] wall-clock window of the real-time-factor estimate
+
+
+@dataclass(frozen=True)
+class Published:
+    """What the page shows of one moment of the simulation (all copies)."""
+
+    seq: int  # increases with every publication
+    snapshot: Snapshot
+    image: np.ndarray | None  # the camera frame the vision used last (RGB)
+    body_pos: np.ndarray  # (nbody, 3) world positions of the MuJoCo bodies
+    body_quat: np.ndarray  # (nbody, 4) wxyz
+    grab_point: np.ndarray | None  # [m] world point the gizmo spring pulls (None: off)
+    rtf: float  # real-time factor over the last second
+    behind: bool  # slower than real time right now
+    paused: bool
+    spring_force: np.ndarray  # [N] world, the gizmo's force on the link
+
+
+class RealtimeRunner:
+    """Runs `loop.tick()` at 1 kHz simulated time, paced to real time, in its own thread."""
+
+    def __init__(self, loop: Loop, publish_hz: float = 30.0, realtime: bool = True,
+                 spring_stiffness: float = 150.0) -> None:
+        self.loop = loop
+        self.publish_period = 1.0 / publish_hz
+        self.realtime = realtime
+        self.spring_stiffness = spring_stiffness  # [N/m] gizmo spring
+        self._thread: threading.Thread | None = None
+        self._stop = threading.Event()
+        self._paused = False
+        self._latest: Published | None = None
+        self._seq = 0
+        self._spring: tuple[str, np.ndarray] | None = None  # (link, gizmo world position)
+        self._grab_link = "panda_link5"
+        self._rtf_samples: collections.deque[tuple[float, float]] = collections.deque()
+        self._behind = False
+        self.errors: list[str] = []  # commands that raised, with the reason
+        self.tick_lag = collections.deque(maxlen=20000)  # [s] wall-clock lateness per tick
+
+    # -- life cycle ----------------------------------------------------------------------
+    def start(self) -> None:
+        if self._thread is not None:
+            raise RuntimeError("already started")
+        self._thread = threading.Thread(target=self._run, name="hvfc-loop", daemon=True)
+        self._thread.start()
+
+    def stop(self, timeout: float = 5.0) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout)  # the thread closes the plant's renderers itself
+            self._thread = None
+        else:
+            self.loop.plant.close()
+
+    @property
+    def alive(self) -> bool:
+        return self._thread is not None and self._thread.is_alive()
+
+    # -- commands (any thread) -----------------------------------------------------------
+    def submit(self, command) -> None:
+        """Apply `command(loop)` at the start of the next tick; errors are recorded."""
+
+        def guarded(loop: Loop) -> None:
+            try:
+                command(loop)
+            except Exception as exc:  # a bad command must not stop the loop
+                self.errors.append(f"{type(exc).__name__}: {exc}")
+
+        self.loop.submit(guarded)
+
+    def set_paused(self, paused: bool) -> None:
+        self._paused = bool(paused)
+
+    def reset(self) -> None:
+        def do(loop: Loop) -> None:
+            self._spring = None
+            loop.plant.set_disturbance(None)
+            loop.reset()
+
+        self.submit(do)
+
+    def grab(self, link: str, gizmo_world: np.ndarray | None) -> None:
+        """Spring from the gizmo to `link`'s grab point; None releases it (force 0)."""
+        pos = None if gizmo_world is None else np.array(gizmo_world, float)
+
+        def do(loop: Loop) -> None:
+            if pos is None:
+                self._spring = None
+                loop.plant.set_disturbance(None)
+            else:
+                loop.plant.set_disturbance(link, np.zeros(3))  # validates the name
+                self._spring = (link, pos)
+            self._grab_link = link
+
+        self.submit(do)
+
+    def select_link(self, link: str) -> None:
+        def do(loop: Loop) -> None:
+            loop.plant.set_disturbance(link, np.zeros(3))  # validates the name
+            loop.plant.set_disturbance(None)
+            self._spring = None
+            self._grab_link = link
+
+        self.submit(do)
+
+    def latest(self) -> Published | None:
+        return self._latest
+
+    # -- the thread ----------------------------------------------------------------------
+    def _apply_spring(self) -> None:
+        link, target = self._spring
+        plant = self.loop.plant
+        bid = plant.model.body(link).id
+        point = plant.data.xipos[bid]
+        plant.set_disturbance(link, self.spring_stiffness * (target - point))
+
+    def _grab_point(self) -> np.ndarray:
+        plant = self.loop.plant
+        return plant.data.xipos[plant.model.body(self._grab_link).id].copy()
+
+    def _publish(self, now: float) -> None:
+        loop = self.loop
+        snap = loop.snapshot()
+        if snap is None:
+            return
+        d = loop.plant.data
+        dist = loop.plant.disturbance()
+        force = dist[1] if dist is not None and self._spring is not None else np.zeros(3)
+        image = loop.plant.last_image
+        self._seq += 1
+        self._latest = Published(
+            seq=self._seq, snapshot=snap, image=None if image is None else image.copy(),
+            body_pos=d.xpos.copy(), body_quat=d.xquat.copy(), grab_point=self._grab_point(),
+            rtf=self._rtf(), behind=self._behind, paused=self._paused, spring_force=force)
+
+    def _rtf(self) -> float:
+        s = self._rtf_samples
+        if len(s) < 2 or s[-1][0] - s[0][0] <= 0:
+            return 0.0
+        return (s[-1][1] - s[0][1]) / (s[-1][0] - s[0][0])
+
+    def _run(self) -> None:
+        try:
+            self._run_paced()
+        finally:  # GL contexts belong to the thread that made them: close them here
+            self.loop.plant.close()
+
+    def _run_paced(self) -> None:
+        loop = self.loop
+        wall0, sim0 = time.perf_counter(), loop.plant.time
+        next_publish = wall0
+        while not self._stop.is_set():
+            now = time.perf_counter()
+            if self._paused:
+                loop._apply_commands()  # reset and the like still work while paused
+                self._rtf_samples.clear()
+                if now >= next_publish:
+                    self._publish(now)
+                    next_publish = now + self.publish_period
+                time.sleep(0.01)
+                wall0, sim0 = time.perf_counter(), loop.plant.time
+                continue
+            if loop.plant.time < sim0 - 1e-9:  # a reset moved simulated time back
+                wall0, sim0 = now, loop.plant.time
+            target = sim0 + (now - wall0) if self.realtime else float("inf")
+            ticks = 0
+            while loop.plant.time < target and ticks < 50:
+                self.tick_lag.append(time.perf_counter() - wall0 - (loop.plant.time - sim0))
+                if self._spring is not None:
+                    self._apply_spring()
+                loop.tick()
+                ticks += 1
+                if not self.realtime and time.perf_counter() >= next_publish:
+                    break
+            now = time.perf_counter()
+            lag = sim0 + (now - wall0) - loop.plant.time
+            self._behind = lag > MAX_LAG
+            if self._behind:  # cannot keep up: run slower than real time
+                wall0 = now - (loop.plant.time - sim0)
+            self._rtf_samples.append((now, loop.plant.time))
+            while self._rtf_samples and now - self._rtf_samples[0][0] > RTF_WINDOW:
+                self._rtf_samples.popleft()
+            if now >= next_publish:
+                self._publish(now)
+                next_publish = now + self.publish_period
+            if self.realtime:
+                ahead = loop.plant.time - (sim0 + (time.perf_counter() - wall0))
+                if ahead > 0:
+                    time.sleep(ahead)
