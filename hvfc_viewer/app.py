@@ -10,6 +10,7 @@ browser connected sees the same simulation and any of them can steer it.
 from __future__ import annotations
 
 import collections
+import functools
 import math
 import threading
 import time
@@ -121,6 +122,12 @@ def set_target_pixel(loop: Loop, u: float, v: float) -> None:
     loop.ellipse = None
 
 
+def freeze_target(loop: Loop) -> None:
+    """Leave the ellipse: hold its current point."""
+    if loop.ellipse is not None:
+        set_target_pixel(loop, *loop.target(loop.plant.time))
+
+
 def start_ellipse(loop: Loop) -> None:
     """The Case 1 ellipse: the scenario's, or one around the current target pixel."""
     tgt = loop.scenario.target
@@ -217,7 +224,8 @@ class App:
                                        colors=(255, 120, 0), shaft_radius=0.004,
                                        head_radius=0.01, head_length=0.02)
         self._zeta = scene.add_line_segments("/line_of_sight", points=np.zeros((1, 2, 3)),
-                                             colors=(60, 140, 255), line_width=2.0)
+                                             colors=(60, 140, 255), thickness=2.0,
+                                             thickness_units="screen")
         self._push = scene.add_arrows("/push", points=np.zeros((1, 2, 3)),
                                       colors=(200, 0, 200), shaft_radius=0.004,
                                       head_radius=0.01, head_length=0.02, visible=False)
@@ -231,9 +239,7 @@ class App:
         grab = plant.data.xipos[m.body("panda_link5").id].copy()
         self._gizmo = scene.add_transform_controls("/gizmo", scale=0.15,
                                                    disable_rotations=True, position=grab)
-        self._gizmo.on_drag_start(lambda event: self._on_drag(event, "start"))
-        self._gizmo.on_update(lambda event: self._on_drag(event, "update"))
-        self._gizmo.on_drag_end(lambda event: self._on_drag(event, "end"))
+        self._gizmo.on_update(self._on_drag)  # event.phase: "start", "update", "end"
 
         self.server.initial_camera.position = VIEW_POSITION
         self.server.initial_camera.look_at = VIEW_LOOK_AT
@@ -287,26 +293,32 @@ class App:
                                    scales={"x": {"time": False, "auto": True},
                                            "y": {"auto": True}}),
             }
-        self._law.on_update(lambda _: self._on_law())
-        self._mode.on_update(lambda _: self._on_mode())
-        self._pause.on_click(lambda _: self.runner.set_paused(True))
-        self._resume.on_click(lambda _: self.runner.set_paused(False))
-        self._reset.on_click(lambda _: self._on_reset())
-        self._link.on_update(lambda _: self._on_link())
+        # Callbacks are `async`: viser runs them in order on its event loop. They only
+        # validate and queue commands, so they never block it.
+        self._law.on_update(self._on_law)
+        self._mode.on_update(self._on_mode)
+        self._pause.on_click(functools.partial(self._on_pause, True))
+        self._resume.on_click(functools.partial(self._on_pause, False))
+        self._reset.on_click(self._on_reset)
+        self._link.on_update(self._on_link)
         for name, slider in self._sliders.items():
-            slider.on_update(lambda _, name=name: self._on_slider(name))
+            slider.on_update(functools.partial(self._on_slider, name))
 
     # -- callbacks: validate, then queue a command ----------------------------------------
-    def _on_image_click(self, event) -> None:
+    async def _on_pause(self, paused: bool, _event=None) -> None:
+        self.runner.set_paused(paused)
+
+    async def _on_image_click(self, event) -> None:
         px = self.panel.pixel_from_ray(event.ray_origin, event.ray_direction)
         if px is None:
             self.refuse("click off the camera image")
             return
         u, v = float(px[0]), float(px[1])
-        self._mode.value = "click"
         self.runner.submit(lambda loop: set_target_pixel(loop, u, v))
+        if self._mode.value != "click":
+            self._mode.value = "click"
 
-    def _on_slider(self, name: str) -> None:
+    async def _on_slider(self, name: str, _event=None) -> None:
         slider = self._sliders[name]
         value = slider.value
         if (isinstance(value, bool) or not isinstance(value, (int, float))
@@ -341,40 +353,40 @@ class App:
             return float(g.k_f)
         return float(getattr(g, name)[0])
 
-    def _on_law(self) -> None:
+    async def _on_law(self, _event=None) -> None:
         law = self._law.value
         if law not in ("hvfc", "pvfc"):
             self.refuse(f"law: {law!r}")
             return
         self.runner.submit(lambda loop: setattr(loop, "law_name", law))
 
-    def _on_mode(self) -> None:
+    async def _on_mode(self, _event=None) -> None:
         if self._mode.value == "ellipse":
             self.runner.submit(start_ellipse)
         elif self._mode.value == "click":
-            self.runner.submit(lambda loop: set_target_pixel(loop, *loop.target(loop.plant.time)))
+            self.runner.submit(freeze_target)
 
-    def _on_reset(self) -> None:
+    async def _on_reset(self, _event=None) -> None:
         self._history.clear()
         self._path.clear()
         self.runner.reset()
 
-    def _on_link(self) -> None:
+    async def _on_link(self, _event=None) -> None:
         link = self._link.value
         if link not in GRAB_LINKS:
             self.refuse(f"gizmo link: {link!r}")
             return
         self.runner.select_link(link)
 
-    def _on_drag(self, event, phase: str) -> None:
+    async def _on_drag(self, event) -> None:
         pos = np.array(self._gizmo.position, float)  # copy: viser mutates it in place
-        if not np.all(np.isfinite(pos)):
-            self.refuse("gizmo: non-finite position")
-            return
         link = self._link.value
-        if phase == "end":
+        if event.phase == "end":
             self._dragging = False
             self.runner.grab(link, None)
+            return
+        if not np.all(np.isfinite(pos)):
+            self.refuse("gizmo: non-finite position")
             return
         self._dragging = True
         self.runner.grab(link, pos)
