@@ -1,0 +1,60 @@
+"""Camera frame timing and detection robustness."""
+
+import numpy as np
+import pytest
+
+from hvfc_viewer.scene import CameraConfig
+from hvfc_viewer.vision import CameraStream, Detection, detect_marker
+
+
+def run_stream(cfg, seconds=0.5, dt=0.001):
+    """Feed a stream whose 'detection' is the exposure time, as the loop does each tick;
+    return (t, exposure time of the frame the controller sees)."""
+    s = CameraStream(cfg)
+    seen = []
+    for k in range(int(round(seconds / dt))):
+        t = k * dt
+        if s.due(t):
+            s.submit(t, Detection(True, np.array([t, 0.0])))
+        f = s.latest(t)
+        seen.append((t, np.nan if f is None else f.t_exposure))
+    return np.array(seen)
+
+
+def test_frames_arrive_at_the_camera_rate():
+    seen = run_stream(CameraConfig(fps=30.0))
+    exposures = np.unique(seen[:, 1])
+    np.testing.assert_allclose(np.diff(exposures), 1 / 30, atol=1e-3)  # 1 kHz tick grid
+    age = seen[:, 0] - seen[:, 1]
+    assert age.min() >= 0 and age.max() < 1 / 30 + 1e-9  # the latest finished frame
+
+
+@pytest.mark.parametrize("latency", [1, 3])
+def test_latency_delays_delivery_by_whole_frames(latency):
+    seen = run_stream(CameraConfig(fps=30.0, latency_frames=latency))
+    t, exp = seen[:, 0], seen[:, 1]
+    assert np.isnan(exp[t < latency / 30 - 1e-6]).all()  # nothing before the first delivery
+    ok = ~np.isnan(exp)
+    age = t[ok] - exp[ok]
+    assert age.min() >= latency / 30 - 1e-3 and age.max() < (latency + 1) / 30 + 1e-3
+
+
+def test_noise_is_added_to_found_markers_only():
+    s = CameraStream(CameraConfig(noise_px=2.0), seed=1)
+    offsets = []
+    for k in range(400):
+        f = s.submit(k / 30, Detection(True, np.array([100.0, 50.0])))
+        offsets.append(f.detection.pixel - [100.0, 50.0])
+    assert np.std(offsets) == pytest.approx(2.0, rel=0.15)
+    assert s.submit(500 / 30, Detection(False, None)).detection.found is False
+
+
+def test_detector_ignores_red_blobs_that_are_not_round():
+    img = np.full((120, 160, 3), 90, np.uint8)
+    img[10:14, 10:110] = (230, 10, 10)  # a thin red bar: not the marker
+    assert detect_marker(img).found is False
+    yy, xx = np.mgrid[:120, :160]
+    img[(xx - 80.3) ** 2 + (yy - 70.6) ** 2 <= 36] = (230, 10, 10)  # a disc, r = 6 px
+    det = detect_marker(img)
+    assert det.found
+    np.testing.assert_allclose(det.pixel, [80.3, 70.6], atol=0.15)
