@@ -137,6 +137,26 @@ def test_gizmo_drag_pushes_the_link_and_release_stops(app, client):
     assert app.loop.plant.disturbance() is None
 
 
+def test_law_dropdown_pause_resume_and_reset(app, client):
+    client.send_gui_value("law", "pvfc")
+    wait_until(lambda: app.loop.law_name == "pvfc", what="the law to switch")
+    client.send_gui_value("law", "hvfc")
+    wait_until(lambda: app.loop.law_name == "hvfc", what="the law to switch back")
+    client.click_button("pause")
+    wait_until(lambda: app.runner.latest().paused, what="pause")
+    t0 = sim_time(app)
+    time.sleep(0.3)
+    assert sim_time(app) == pytest.approx(t0, abs=0.002)
+    client.click_button("resume")
+    wait_until(lambda: sim_time(app) > t0 + 0.1, what="resume")
+    client.click_button("reset")
+    wait_until(lambda: 0.0 <= sim_time(app) < t0, what="reset to t = 0")
+    client.send_gui_value("target", "ellipse")
+    wait_until(lambda: app.loop.ellipse is not None, what="the ellipse")
+    client.send_gui_value("target", "click")
+    wait_until(lambda: app.loop.ellipse is None, what="back to click mode")
+
+
 def test_several_clients_see_the_same_simulation(app):
     with ViserTestClient(app.port) as a, ViserTestClient(app.port) as b:
         u, v = 300.0, 280.0
