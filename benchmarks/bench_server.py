@@ -24,13 +24,6 @@ from viser_client import ViserTestClient, free_port  # noqa: E402
 from hvfc_viewer.app import IMAGE_NODE, App  # noqa: E402
 
 
-def click_ray(app: App, u: float, v: float):
-    target = app.panel.world_from_pixel(u, v)
-    origin = app.panel.center - 1.5 * app.panel.R[:, 2]
-    d = target - origin
-    return origin, d / np.linalg.norm(d)
-
-
 def measure(n_clients: int, seconds: float) -> None:
     app = App(port=free_port()).start()
     clients = [ViserTestClient(app.port) for _ in range(n_clients)]
@@ -49,7 +42,7 @@ def measure(n_clients: int, seconds: float) -> None:
         lat = []
         for k in range(20):
             u, v = 300.0 + (k % 5) * 7.0, 260.0 + (k % 3) * 9.0
-            o, d = click_ray(app, u, v)
+            o, d = app.panel.ray_through_pixel(u, v)
             t0 = time.perf_counter()
             clients[0].click_scene_node(IMAGE_NODE, o, d)
             while np.linalg.norm(app.loop.p_d_fixed - [u, v]) > 0.5:

@@ -95,6 +95,14 @@ class ImagePanel:
             return None
         return np.array([min(max(u, 0.0), self.W - 1.0), min(max(v, 0.0), self.H - 1.0)])
 
+    def ray_through_pixel(self, u: float, v: float,
+                          distance: float = 1.5) -> tuple[np.ndarray, np.ndarray]:
+        """A viewer's click ray (origin, unit direction) through pixel (u, v), from
+        `distance` in front of the panel: what a browser sends for that click."""
+        origin = self.center - distance * self.R[:, 2]
+        d = self.world_from_pixel(u, v) - origin
+        return origin, d / np.linalg.norm(d)
+
     def world_from_pixel(self, u: float, v: float) -> np.ndarray:
         local = np.array([((u + 0.5) / self.W - 0.5) * self.render_width,
                           ((v + 0.5) / self.H - 0.5) * self.render_height, 0.0])

@@ -23,14 +23,6 @@ def wait_until(predicate, timeout=10.0, what="condition"):
     raise TimeoutError(f"timed out waiting for {what}")
 
 
-def click_ray(app, u, v):
-    """A ray from a viewpoint in front of the image panel through pixel (u, v)."""
-    target = app.panel.world_from_pixel(u, v)
-    origin = app.panel.center - 1.5 * app.panel.R[:, 2]  # in front: the panel looks along +z
-    d = target - origin
-    return origin, d / np.linalg.norm(d)
-
-
 @pytest.fixture(scope="module")
 def app():
     a = App(port=free_port()).start()
@@ -74,7 +66,7 @@ def test_scene_and_camera_image_arrive_and_keep_updating(app, client):
 
 def test_click_on_image_sets_the_target_pixel(app, client):
     u, v = 347.0, 268.0
-    o, d = click_ray(app, u, v)
+    o, d = app.panel.ray_through_pixel(u, v)
     client.click_scene_node(IMAGE_NODE, o, d)
     wait_until(lambda: np.linalg.norm(app.loop.p_d_fixed - [u, v]) < 0.5,
                what="p_d to follow the click")
@@ -85,7 +77,7 @@ def test_click_on_image_sets_the_target_pixel(app, client):
 def test_click_off_the_image_is_refused_and_the_loop_runs_on(app, client):
     before = app.loop.p_d_fixed.copy()
     n_refused = len(app.refused)
-    o, d = click_ray(app, 320, 240)
+    o, d = app.panel.ray_through_pixel(320, 240)
     client.click_scene_node(IMAGE_NODE, o, -d)  # pointing away from the panel
     client.click_scene_node(IMAGE_NODE, o + 5.0 * app.panel.R[:, 0], d)  # misses it
     wait_until(lambda: len(app.refused) >= n_refused + 2, what="two refusals")
@@ -160,7 +152,7 @@ def test_law_dropdown_pause_resume_and_reset(app, client):
 def test_several_clients_see_the_same_simulation(app):
     with ViserTestClient(app.port) as a, ViserTestClient(app.port) as b:
         u, v = 300.0, 280.0
-        o, d = click_ray(app, u, v)
+        o, d = app.panel.ray_through_pixel(u, v)
         b.click_scene_node(IMAGE_NODE, o, d)  # any client can steer
         wait_until(lambda: np.linalg.norm(app.loop.p_d_fixed - [u, v]) < 0.5)
         for c in (a, b):
