@@ -48,12 +48,19 @@ class PinholeCamera:
     R: np.ndarray = field(init=False, repr=False)
     t: np.ndarray = field(init=False, repr=False)
     R_inv: np.ndarray = field(init=False, repr=False)
+    # The same as nested lists of floats, for the 1 kHz loop's per-component arithmetic.
+    R_rows: list = field(init=False, repr=False)
+    R_inv_rows: list = field(init=False, repr=False)
+    t_list: list = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
         R = self.K @ self.cRb
         object.__setattr__(self, "R", R)
         object.__setattr__(self, "t", self.K @ self.ctb)
         object.__setattr__(self, "R_inv", np.linalg.inv(R))
+        object.__setattr__(self, "R_rows", self.R.tolist())
+        object.__setattr__(self, "R_inv_rows", self.R_inv.tolist())
+        object.__setattr__(self, "t_list", self.t.tolist())
 
     @classmethod
     def from_pose(cls, position, look_at, fovy_deg: float, width: int, height: int):
@@ -86,6 +93,14 @@ class PinholeCamera:
         """Homogeneous pixel p = [u, v, 1] of a world point (eq. 2)."""
         h = self.R @ np.asarray(x, float) + self.t
         return h / h[2]
+
+    def pixel(self, x: np.ndarray) -> np.ndarray:
+        """(u, v) of world point x: `project(x)[:2]`, in floats (a fraction of its cost)."""
+        (R0, R1, R2), (t0, t1, t2) = self.R_rows, self.t_list
+        x0, x1, x2 = x.tolist()
+        z = R2[0] * x0 + R2[1] * x1 + R2[2] * x2 + t2
+        return np.array(((R0[0] * x0 + R0[1] * x1 + R0[2] * x2 + t0) / z,
+                         (R1[0] * x0 + R1[1] * x1 + R1[2] * x2 + t1) / z))
 
     def image_jacobian(self, p: np.ndarray) -> np.ndarray:
         """Depth-independent image Jacobian A = R - p r_3^T (eq. 4)."""

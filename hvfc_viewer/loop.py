@@ -19,7 +19,16 @@ from dataclasses import dataclass
 import numpy as np
 
 from .camera import PinholeCamera
-from .control import LAWS, Gains, LawOutput, Measurements, References, TorqueGuard, desired_force
+from .control import (
+    LAWS,
+    Gains,
+    LawOutput,
+    Measurements,
+    References,
+    TorqueGuard,
+    desired_force,
+    line_of_sight,
+)
 from .plant import Plant
 from .robot import TOOL_OFFSET, TOOL_PARENT_FRAME, TORQUE_LIMITS, TORQUE_RATE_LIMIT, PandaModel
 from .scenario import Scenario
@@ -60,25 +69,40 @@ LOG_FIELDS = {  # name -> width per step
 }
 
 
+def _columns() -> dict[str, slice]:
+    cols, c = {}, 0
+    for k, w in LOG_FIELDS.items():
+        cols[k] = slice(c, c + w)
+        c += w
+    return cols
+
+
+LOG_COLUMNS = _columns()  # name -> its columns in a log row
+(_T, _Q, _DQ, _P_MEAS, _P_TRUE, _P_D, _F_E, _F_D, _TAU_E, _TAU_CMD, _TAU, _ZETA, _V, _F_D_REF,
+ _TAU_H, _CONTACT) = (LOG_COLUMNS[k] if LOG_FIELDS[k] > 1 else LOG_COLUMNS[k].start
+                      for k in LOG_FIELDS)
+
+
 class Log:
-    """Preallocated per-step arrays; `save` writes log.npz and log.csv."""
+    """One preallocated 2D buffer, a row per step (columns: LOG_COLUMNS); `save` writes
+    log.npz and log.csv."""
 
     def __init__(self, capacity: int) -> None:
         self.n = 0
-        self.data = {k: np.full((capacity, w), np.nan) for k, w in LOG_FIELDS.items()}
+        self.rows = np.full((max(1, capacity), LOG_COLUMNS["contact"].stop), np.nan)
 
-    def append(self, **row) -> None:
+    def next_row(self) -> np.ndarray:
+        """The row of the next step, to be written in place (every column); grows when full."""
         i = self.n
-        if i >= len(self.data["t"]):
-            for k, arr in self.data.items():
-                self.data[k] = np.concatenate([arr, np.full_like(arr, np.nan)])
-        for k, v in row.items():
-            self.data[k][i] = v
+        if i >= len(self.rows):
+            self.rows = np.concatenate([self.rows, np.full_like(self.rows, np.nan)])
         self.n = i + 1
+        return self.rows[i]
 
     def arrays(self) -> dict[str, np.ndarray]:
-        return {k: (v[: self.n, 0] if v.shape[1] == 1 else v[: self.n])
-                for k, v in self.data.items()}
+        """Each field's logged steps: (n,) for width 1, else (n, width) (views)."""
+        return {k: (self.rows[: self.n, c.start] if c.stop - c.start == 1
+                    else self.rows[: self.n, c]) for k, c in LOG_COLUMNS.items()}
 
     def save(self, out_dir, meta: dict) -> None:
         import pathlib
@@ -87,13 +111,12 @@ class Log:
         out.mkdir(parents=True, exist_ok=True)
         arrays = self.arrays()
         np.savez_compressed(out / "log.npz", meta=np.array(json.dumps(meta)), **arrays)
-        header, cols = [], []
-        for k, v in arrays.items():
-            v2 = v.reshape(self.n, -1)
-            header += [k] if v2.shape[1] == 1 else [f"{k}_{j}" for j in range(v2.shape[1])]
-            cols.append(v2)
-        np.savetxt(out / "log.csv", np.hstack(cols), delimiter=",", header=",".join(header),
-                   comments="", fmt="%.9g")
+        header = []
+        for k, c in LOG_COLUMNS.items():
+            w = c.stop - c.start
+            header += [k] if w == 1 else [f"{k}_{j}" for j in range(w)]
+        np.savetxt(out / "log.csv", self.rows[: self.n], delimiter=",",
+                   header=",".join(header), comments="", fmt="%.9g")
 
 
 class Loop:
@@ -163,14 +186,16 @@ class Loop:
         K_v v_approach / k_f (terminal speed v_approach); after first contact it rises to
         f_d at `ramp` N/s. Contact lost for 50 ms returns to the approach."""
         fc = self.scenario.force
-        mag = float(np.linalg.norm(F_e))
+        mag = math.sqrt(F_e.dot(F_e))  # ||F_e||
         if mag > fc.contact_threshold:
             self._contact, self._no_contact_ticks = True, 0
         elif self._contact:
             self._no_contact_ticks += 1
             if self._no_contact_ticks * self.dt > 0.05:
                 self._contact = False
-        k_v = float(zeta @ (self.gains.K_v * zeta))
+        z0, z1, z2 = zeta.tolist()
+        K_v = self.gains._diag3[1]  # its diagonal, as floats
+        k_v = z0 * (K_v[0] * z0) + z1 * (K_v[1] * z1) + z2 * (K_v[2] * z2)  # zeta^T K_v zeta
         f_approach = min(self.f_d, k_v * fc.approach_speed / self.gains.k_f)
         if not self._contact:
             self._f_ref = f_approach
@@ -188,15 +213,17 @@ class Loop:
 
     # -- the tick ------------------------------------------------------------------------
     def tick(self) -> None:
-        self._apply_commands()
-        plant, robot = self.plant, self.robot
-        t = plant.time
+        if self._commands:
+            self._apply_commands()
+        plant, robot, camera = self.plant, self.robot, self.camera
+        data = plant.data
+        t = float(data.time)
         if self.scenario.disturbances:
             self._apply_disturbances(t)
-        q, dq = plant.data.qpos.copy(), plant.data.qvel.copy()
+        q, dq = data.qpos.copy(), data.qvel.copy()
         F_e, tau_e = plant.wrist_force(), plant.external_torque()
         terms = robot.terms(q, dq)
-        p_true = self.camera.project(terms.x)[:2]
+        p_true = camera.pixel(terms.x)  # the tool tip's true pixel
 
         if self.stream.due(t):
             if self.vision == "render":
@@ -216,32 +243,49 @@ class Loop:
         p_d = self.target(t)
         p = self._p_last if self._p_last is not None else p_d  # no sight yet: no vision term
 
-        zeta = self.camera.ray(0.5 * (p + p_d))  # = the law's zeta (Property 1)
+        zeta = line_of_sight(camera, p, p_d)  # the law's zeta (Property 1), computed once
         f_ref = self._force_reference(F_e, zeta)
         direction = self.scenario.force.direction
         F_d = desired_force(F_e, zeta, f_ref, None if direction is None else np.array(direction))
 
         out = LAWS[self.law_name](terms, Measurements(q, dq, p, F_e, tau_e),
-                                  References(p_d, F_d, self.q_d), self.gains, self.camera)
+                                  References(p_d, F_d, self.q_d), self.gains, camera,
+                                  zeta=zeta)
         tau, _ = self.guard(out.tau)
         plant.step(tau)
         self.last = out
         self.steps += 1
-        if self.log is not None:
-            self.log.append(t=t, q=q, dq=dq, p_meas=p_meas if p_meas is not None else np.nan,
-                            p_true=p_true, p_d=p_d, F_e=F_e, F_d=F_d, tau_e=tau_e,
-                            tau_cmd=out.tau, tau=tau, zeta=out.zeta, V=out.V, f_d_ref=f_ref,
-                            tau_h=tau_e + terms.J.T @ F_e, contact=plant.in_contact())
-        self._tick_state = (t, q, p_meas, p_true, p_d, F_e, F_d, tau_e, tau, terms, frame)
+        log, tau_h = self.log, None
+        if log is not None:  # one row, field by field (columns: LOG_COLUMNS)
+            tau_h = tau_e + terms.J.T.dot(F_e)  # interaction torque
+            r = log.next_row()
+            r[_T] = t
+            r[_Q] = q
+            r[_DQ] = dq
+            r[_P_MEAS] = p_meas if p_meas is not None else np.nan
+            r[_P_TRUE] = p_true
+            r[_P_D] = p_d
+            r[_F_E] = F_e
+            r[_F_D] = F_d
+            r[_TAU_E] = tau_e
+            r[_TAU_CMD] = out.tau
+            r[_TAU] = tau
+            r[_ZETA] = zeta
+            r[_V] = out.V
+            r[_F_D_REF] = f_ref
+            r[_TAU_H] = tau_h
+            r[_CONTACT] = plant.in_contact()
+        self._tick_state = (t, q, p_meas, p_true, p_d, F_e, F_d, tau_e, tau, tau_h, terms, frame)
 
     def snapshot(self) -> Snapshot | None:
         """A summary of the last tick (built on demand, so the 1 kHz tick stays lean)."""
         if self.last is None:
             return None
-        t, q, p_meas, p_true, p_d, F_e, F_d, tau_e, tau, terms, frame = self._tick_state
+        t, q, p_meas, p_true, p_d, F_e, F_d, tau_e, tau, tau_h, terms, frame = self._tick_state
         return Snapshot(
             t=t, q=q, p_meas=None if p_meas is None else p_meas.copy(), p_true=p_true,
-            p_d=np.array(p_d, float), F_e=F_e, F_d=F_d, tau_h=tau_e + terms.J.T @ F_e,
+            p_d=np.array(p_d, float), F_e=F_e, F_d=F_d,
+            tau_h=tau_e + terms.J.T @ F_e if tau_h is None else tau_h,
             tau=tau, zeta=self.last.zeta, V=self.last.V, x=terms.x, in_contact=self._contact,
             frame_index=-1 if frame is None else frame.index, law=self.law_name,
             gains=self.gains, f_d=self.f_d, refused_commands=self.guard.rejected)

@@ -54,6 +54,7 @@ REACH = 0.855  # [m] Panda's reach from the shoulder (joint 2) to the flange
 SHOULDER = np.array([0.0, 0.0, 0.333])  # [m] joint 2's axis point in the world
 VISUAL_LINKS = {f"link{i}": f"panda_link{i}" for i in range(8)} | {"hand": HAND}
 FINGERS = {"panda_leftfinger": 0.0, "panda_rightfinger": np.pi}  # finger mesh yaw [rad]
+_ELLIPTIC = int(mujoco.mjtCone.mjCONE_ELLIPTIC)
 
 
 def _urdf_for_mujoco(urdf: pathlib.Path) -> str:
@@ -276,6 +277,30 @@ def build_model(scene: SceneConfig | None = None, mesh_fraction: float = 0.10,
                             solref=solref, mesh_triangles=triangles)
 
 
+class _SensorViews:
+    """Numpy views into a Plant's MjData (valid for its lifetime: MuJoCo allocates the
+    fixed-size arrays once) and model facts, for the sensor methods (a binding attribute
+    access costs ~0.2 us)."""
+
+    __slots__ = ("data", "ctrl", "sensordata", "ft_xmat", "force_adr", "acc_adr", "hand_mass",
+                 "geom_body", "nv")
+
+    def __init__(self, plant: Plant) -> None:
+        m, d = plant.model, plant.data
+        self.data = d
+        self.ctrl = d.ctrl
+        self.sensordata = d.sensordata
+        self.ft_xmat = d.site_xmat[plant._ft_site]  # (9,) row-major rotation
+        self.force_adr, self.acc_adr = int(plant._force_adr), int(plant._acc_adr)
+        self.hand_mass = plant.info.hand_mass
+        self.geom_body = m.geom_bodyid.tolist()
+        self.nv = m.nv
+        if m.opt.cone != _ELLIPTIC or mujoco.mj_isSparse(m):
+            raise ValueError("plant: tau_e is read off the constraint rows, which needs "
+                             "MuJoCo's elliptic friction cone and a dense constraint Jacobian "
+                             "(assets/scene.xml: <option cone=\"elliptic\"/>)")
+
+
 class Plant:
     """The simulated rig. One owner (one thread) at a time: it holds the only MjData."""
 
@@ -306,6 +331,7 @@ class Plant:
         for g in range(6):
             self._scene_option.geomgroup[g] = g in (GROUP_WORLD, GROUP_MARKER, GROUP_VISUAL)
             self._scene_option.sitegroup[g] = 0
+        self._v = _SensorViews(self)  # the arrays the 1 kHz sensor methods read
         self.reset()
 
     # -- state ---------------------------------------------------------------------------
@@ -331,9 +357,11 @@ class Plant:
 
     def step(self, tau: np.ndarray) -> None:
         """One physics step with joint torques `tau` [Nm] (the motors clip to the limits)."""
-        self.data.ctrl[:] = tau
-        self._apply_disturbance()
-        mujoco.mj_step(self.model, self.data)
+        v = self._v
+        v.ctrl[:] = tau
+        if self._disturbance is not None:
+            self._apply_disturbance()
+        mujoco.mj_step(self.model, v.data)
 
     # -- disturbance ---------------------------------------------------------------------
     def set_disturbance(self, link: str | None, force: np.ndarray | None = None,
@@ -392,28 +420,39 @@ class Plant:
         that subtree, f_flange + m g + f_env = m a, gives F_e = -f_env = f_flange - m (a - g),
         and a - g is what the accelerometer at the subtree's centre of mass reads.
         """
-        sd = self.data.sensordata
-        f_flange = sd[self._force_adr:self._force_adr + 3]
-        proper_acc = sd[self._acc_adr:self._acc_adr + 3]  # both sites share the hand's axes
-        R = self.data.site_xmat[self._ft_site].reshape(3, 3)
-        return R @ (f_flange - self.info.hand_mass * proper_acc)
+        # Per component, in floats (3-vectors: cheaper than numpy calls, same arithmetic).
+        v = self._v
+        sd, fa, aa, m = v.sensordata.tolist(), v.force_adr, v.acc_adr, v.hand_mass
+        f0, f1, f2 = (sd[fa + k] - m * sd[aa + k] for k in (0, 1, 2))  # f_flange - m (a - g):
+        # both sites share the hand's axes; R = the sensor frame's axes in the world
+        R00, R01, R02, R10, R11, R12, R20, R21, R22 = v.ft_xmat.tolist()
+        return np.array((R00 * f0 + R01 * f1 + R02 * f2, R10 * f0 + R11 * f1 + R12 * f2,
+                         R20 * f0 + R21 * f1 + R22 * f2))
 
     def contact_forces(self) -> list[tuple[int, np.ndarray, np.ndarray]]:
         """(robot body id, world force on that body [N], world point [m]) per robot contact."""
         m, d = self.model, self.data
-        out = []
-        f6 = np.zeros(6)
-        for i in range(d.ncon):
-            c = d.contact[i]
-            b1, b2 = m.geom_bodyid[c.geom1], m.geom_bodyid[c.geom2]
-            if b1 not in self._robot_bodies and b2 not in self._robot_bodies:
+        out: list[tuple[int, np.ndarray, np.ndarray]] = []
+        ncon = d.ncon
+        if ncon == 0:
+            return out
+        con = d.contact  # the ncon active contacts, field by field
+        robot, geom_body = self._robot_bodies, m.geom_bodyid
+        frames, points = con.frame, con.pos
+        f6 = np.empty(6)
+        for i, (g1, g2) in enumerate(con.geom.tolist()):
+            b1, b2 = int(geom_body[g1]), int(geom_body[g2])
+            on_robot1, on_robot2 = b1 in robot, b2 in robot
+            if not (on_robot1 or on_robot2):
                 continue
             mujoco.mj_contactForce(m, d, i, f6)
-            on_b2 = c.frame.reshape(3, 3).T @ f6[:3]  # geom1 pushes geom2 along +normal
-            if b2 in self._robot_bodies:
-                out.append((b2, on_b2, c.pos.copy()))
-            if b1 in self._robot_bodies:
-                out.append((b1, -on_b2, c.pos.copy()))
+            # frame^T f: the frame's rows are the contact axes in the world (normal first);
+            # geom1 pushes geom2 along +normal
+            on_b2 = f6[:3].dot(frames[i].reshape(3, 3))
+            if on_robot2:
+                out.append((b2, on_b2, points[i].copy()))
+            if on_robot1:
+                out.append((b1, -on_b2, points[i].copy()))
         return out
 
     def tool_contact_force(self) -> np.ndarray:
@@ -429,22 +468,49 @@ class Plant:
     def external_torque(self) -> np.ndarray:
         """tau_e [Nm]: joint torques of the contacts on the robot plus the disturbance."""
         m, d = self.model, self.data
-        tau = np.zeros(m.nv)
-        for bid, f, point in self.contact_forces():
-            mujoco.mj_applyFT(m, d, f, np.zeros(3), point, bid, tau)
+        if d.ncon:
+            tau = self._contact_torque()
+        else:
+            tau = np.zeros(m.nv)
         if self._disturbance is not None:
             bid = self._disturbance[0]
             xfrc = d.xfrc_applied[bid]
             mujoco.mj_applyFT(m, d, xfrc[:3].copy(), xfrc[3:].copy(), d.xipos[bid], bid, tau)
         return tau
 
+    def _contact_torque(self) -> np.ndarray:
+        """Sum of J^T f over the robot's contacts (the forces of `contact_forces`).
+
+        With elliptic cones and a dense constraint Jacobian (this rig: cone="elliptic",
+        nv = 7), a contact's first rows (normal, then the two tangents) hold f in the contact
+        frame and their rows of efc_J are those frame axes applied to the contact point's
+        translational Jacobian (body 2's minus body 1's), so J^T f is efc_force . efc_J over
+        those rows: the same sum as mj_applyFT of each contact force (equal to ~1e-15, see
+        tests/test_rig.py), without rebuilding the world forces and the point Jacobians.
+        """
+        d, v = self.data, self._v
+        con = d.contact
+        robot, geom_body = self._robot_bodies, v.geom_body
+        efc_J = d.efc_J.reshape(d.nefc, v.nv)
+        efc_force = d.efc_force
+        tau = None
+        for (g1, g2), adr, dim in zip(con.geom.tolist(), con.efc_address.tolist(),
+                                      con.dim.tolist(), strict=True):
+            if adr < 0 or not (geom_body[g1] in robot or geom_body[g2] in robot):
+                continue  # not in the constraint set, or not touching the robot
+            rows = slice(adr, adr + min(dim, 3))  # forces only, as in contact_forces
+            tau_i = efc_force[rows].dot(efc_J[rows])
+            tau = tau_i if tau is None else tau + tau_i
+        return np.zeros(v.nv) if tau is None else tau
+
     def in_contact(self) -> bool:
         """Whether the marker touches the surface (the simulator's truth)."""
-        if self.data.ncon == 0:
+        d = self.data
+        if d.ncon == 0:
             return False
-        pairs = np.sort(self.data.contact.geom, axis=1)
-        return bool(np.any((pairs[:, 0] == self._contact_pair[0])
-                           & (pairs[:, 1] == self._contact_pair[1])))
+        a, b = self._contact_pair
+        geoms = d.contact.geom.tolist()  # [geom1, geom2] per contact
+        return [a, b] in geoms or [b, a] in geoms
 
     # -- camera --------------------------------------------------------------------------
     def camera_model(self) -> PinholeCamera:

@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import pathlib
 import xml.etree.ElementTree as ET
-from dataclasses import dataclass
 
 import numpy as np
 import pinocchio as pin
@@ -27,20 +26,31 @@ TORQUE_LIMITS = np.array([87.0, 87.0, 87.0, 87.0, 12.0, 12.0, 12.0])  # [Nm]
 TORQUE_RATE_LIMIT = 1000.0  # [Nm/s]
 Q0_DEG = (105.0, 35.0, -95.0, -130.0, 80.0, 140.0, 10.0)  # the paper's start q(0)
 NQ = 7
+LWA = pin.LOCAL_WORLD_ALIGNED  # the frame of J and Jdot: origin at Q, world axes
 
 
-@dataclass(frozen=True)
 class DynamicsTerms:
-    """Model terms at (q, dq); J is the tool tip's translational Jacobian in the world frame."""
+    """Model terms at (q, dq); J is the tool tip's translational Jacobian in the world frame.
 
-    M: np.ndarray  # (7,7) [kg m^2] joint-space inertia
-    Minv: np.ndarray  # (7,7) its inverse (Pinocchio's ABA-based computeMinverse)
-    C: np.ndarray  # (7,7) Coriolis/centripetal matrix, C dq = Coriolis torque
-    g: np.ndarray  # (7,)  [Nm] gravity torque
-    J: np.ndarray  # (3,7) [m/rad] tool-tip translational Jacobian
-    dJ: np.ndarray  # (3,7) [m/(rad s)] time derivative of J along dq
-    dJdq: np.ndarray  # (3,) [m/s^2] Jdot dq at the tool tip (classical acceleration)
-    x: np.ndarray  # (3,) [m] tool-tip position in the world frame {B}
+    A plain class with __slots__ (built at 1 kHz: a frozen dataclass costs ~3x more). Treat
+    it as immutable; every array is its own copy, not a view into Pinocchio's data.
+    """
+
+    __slots__ = ("M", "Minv", "C", "g", "J", "dJ", "dJdq", "x")
+
+    def __init__(self, M: np.ndarray, Minv: np.ndarray, C: np.ndarray, g: np.ndarray,
+                 J: np.ndarray, dJ: np.ndarray, dJdq: np.ndarray, x: np.ndarray) -> None:
+        self.M = M  # (7,7) [kg m^2] joint-space inertia
+        self.Minv = Minv  # (7,7) its inverse (Pinocchio's ABA-based computeMinverse)
+        self.C = C  # (7,7) Coriolis/centripetal matrix, C dq = Coriolis torque
+        self.g = g  # (7,)  [Nm] gravity torque
+        self.J = J  # (3,7) [m/rad] tool-tip translational Jacobian
+        self.dJ = dJ  # (3,7) [m/(rad s)] time derivative of J along dq
+        self.dJdq = dJdq  # (3,) [m/s^2] Jdot dq at the tool tip (classical acceleration)
+        self.x = x  # (3,) [m] tool-tip position in the world frame {B}
+
+    def __repr__(self) -> str:
+        return f"DynamicsTerms(x={self.x!r})"
 
 
 def link_com_offsets(urdf: pathlib.Path | None = None) -> dict[str, np.ndarray]:
@@ -81,22 +91,32 @@ class PandaModel:
         self.dq_limit = model.velocityLimit.copy()
         self.tool_placement_in_joint = placement  # Q relative to joint 7's frame
         self._com = link_com_offsets(self.urdf)
-        self._zero = np.zeros(NQ)
 
     # -- the terms the control law needs, at one (q, dq) --------------------------------
     def terms(self, q: np.ndarray, dq: np.ndarray) -> DynamicsTerms:
+        """M, M^-1, C, g, J, Jdot, Jdot dq and x at (q, dq), from seven Pinocchio calls.
+
+        Pinocchio's Python bindings return these matrices by value (fresh arrays; checked in
+        tests/test_control.py), so they are not copied again.
+        """
         m, d, f = self.model, self.data, self.tool_frame_id
-        M = pin.crba(m, d, q).copy()  # Pinocchio 4 returns it symmetric (tested vs MuJoCo)
-        Minv = pin.computeMinverse(m, d, q).copy()  # full, symmetric (tested)
-        C = pin.computeCoriolisMatrix(m, d, q, dq).copy()
-        g = pin.computeGeneralizedGravity(m, d, q).copy()
-        pin.computeJointJacobiansTimeVariation(m, d, q, dq)  # also kinematics at (q, dq)
-        pin.forwardKinematics(m, d, q, dq, self._zero)
-        x = pin.updateFramePlacement(m, d, f).translation.copy()
-        J = pin.getFrameJacobian(m, d, f, pin.LOCAL_WORLD_ALIGNED)[:3].copy()
-        dJ = pin.getFrameJacobianTimeVariation(m, d, f, pin.LOCAL_WORLD_ALIGNED)[:3].copy()
-        dJdq = pin.getFrameClassicalAcceleration(m, d, f, pin.LOCAL_WORLD_ALIGNED).linear.copy()
-        return DynamicsTerms(M=M, Minv=Minv, C=C, g=g, J=J, dJ=dJ, dJdq=dJdq, x=x)
+        M = pin.crba(m, d, q)  # Pinocchio 4 returns it symmetric (tested vs MuJoCo)
+        Minv = pin.computeMinverse(m, d, q)  # full, symmetric (tested)
+        g = pin.computeGeneralizedGravity(m, d, q)
+        # Last of the dynamics calls: its forward pass leaves in d the kinematics at (q, dq)
+        # and the joint Jacobians and their time variation, with the very formulas of
+        # computeJointJacobiansTimeVariation (pinocchio/src/algorithm/rnea.hxx,
+        # CoriolisMatrixForwardStep), so the frame Jacobians below need no pass of their own
+        # (bitwise equal; tests/test_control.py checks it).
+        C = pin.computeCoriolisMatrix(m, d, q, dq)
+        x = pin.updateFramePlacement(m, d, f).translation.copy()  # a view into d: copied
+        J = pin.getFrameJacobian(m, d, f, LWA)[:3]
+        dJ = pin.getFrameJacobianTimeVariation(m, d, f, LWA)[:3]
+        # The classical acceleration of Q at ddq = 0 is d/dt(J dq) = Jdot dq: J is the
+        # LOCAL_WORLD_ALIGNED Jacobian and dJ its exact time derivative (so no second
+        # forwardKinematics pass for getFrameClassicalAcceleration; equal to ~1e-15).
+        dJdq = dJ.dot(dq)
+        return DynamicsTerms(M, Minv, C, g, J, dJ, dJdq, x)
 
     # -- kinematics ------------------------------------------------------------------------
     def tool_position(self, q: np.ndarray) -> np.ndarray:

@@ -1,6 +1,7 @@
 """The control law against the paper's formulas, identities and properties."""
 
 import numpy as np
+import pinocchio as pin
 import pytest
 
 from hvfc_viewer.camera import PinholeCamera
@@ -150,6 +151,69 @@ def test_jacobian_time_variation_matches_finite_differences(robot):
         eps = 1e-6
         fd = (robot.terms(q + eps * dq, dq).J - robot.terms(q - eps * dq, dq).J) / (2 * eps)
         np.testing.assert_allclose(robot.terms(q, dq).dJ, fd, atol=1e-6)
+
+
+def test_terms_equal_the_separate_pinocchio_passes(robot):
+    """robot.terms reads J, Jdot and x off computeCoriolisMatrix's forward pass and takes
+    Jdot dq for the classical acceleration: the same numbers as the dedicated calls."""
+    m, f, lwa = robot.model, robot.tool_frame_id, pin.LOCAL_WORLD_ALIGNED
+    rng = np.random.default_rng(6)
+    for _ in range(50):
+        q, dq = rng.uniform(robot.q_lower, robot.q_upper), rng.normal(0, 1, 7)
+        t = robot.terms(q, dq)
+        d = m.createData()
+        np.testing.assert_array_equal(t.M, pin.crba(m, d, q))
+        np.testing.assert_array_equal(t.Minv, pin.computeMinverse(m, d, q))
+        np.testing.assert_array_equal(t.C, pin.computeCoriolisMatrix(m, d, q, dq))
+        np.testing.assert_array_equal(t.g, pin.computeGeneralizedGravity(m, d, q))
+        pin.computeJointJacobiansTimeVariation(m, d, q, dq)
+        pin.forwardKinematics(m, d, q, dq, np.zeros(7))
+        np.testing.assert_array_equal(t.x, pin.updateFramePlacement(m, d, f).translation)
+        np.testing.assert_array_equal(t.J, pin.getFrameJacobian(m, d, f, lwa)[:3])
+        np.testing.assert_array_equal(t.dJ, pin.getFrameJacobianTimeVariation(m, d, f, lwa)[:3])
+        np.testing.assert_allclose(t.dJdq, pin.getFrameClassicalAcceleration(m, d, f, lwa).linear,
+                                   rtol=0, atol=1e-12)
+
+
+def test_terms_own_their_arrays(robot):
+    """Pinocchio returns by value: a later call must not change earlier terms."""
+    q0 = np.deg2rad([105, 35, -95, -130, 80, 140, 10])
+    a = robot.terms(q0, np.full(7, 0.3))
+    kept = {k: getattr(a, k).copy() for k in ("M", "Minv", "C", "g", "J", "dJ", "dJdq", "x")}
+    robot.terms(q0 + 0.2, np.full(7, -0.5))
+    for k, v in kept.items():
+        np.testing.assert_array_equal(getattr(a, k), v, err_msg=k)
+
+
+def test_the_law_with_the_loops_zeta_is_the_same_law(robot):
+    from hvfc_viewer.control import line_of_sight
+
+    rng = np.random.default_rng(7)
+    gains = Gains.make()
+    for law in (hvfc, pvfc):
+        for _ in range(10):
+            terms, meas, ref = random_case(robot, rng)
+            a = law(terms, meas, ref, gains, CAMERA)
+            b = law(terms, meas, ref, gains, CAMERA, zeta=line_of_sight(CAMERA, meas.p, ref.p_d))
+            np.testing.assert_array_equal(a.tau, b.tau)
+            np.testing.assert_array_equal(a.zeta, b.zeta)
+
+
+def test_torque_guard_equals_its_formula():
+    """tau = min(max(tau_cmd, lo), hi), lo = max(last - r dt, -limit), hi = min(last + r dt,
+    limit): the guard's per-joint arithmetic gives exactly these numbers."""
+    rng = np.random.default_rng(8)
+    guard = TorqueGuard(TORQUE_LIMITS, TORQUE_RATE_LIMIT, 0.001, np.zeros(7))
+    last = guard.last.copy()
+    md = TORQUE_RATE_LIMIT * 0.001
+    for k in range(3000):
+        cmd = last + rng.normal(0, 0.5 if k % 3 else 30.0, 7)
+        expected = np.minimum(np.maximum(cmd, np.maximum(last - md, -TORQUE_LIMITS)),
+                              np.minimum(last + md, TORQUE_LIMITS))
+        tau, refused = guard(cmd)
+        assert not refused
+        np.testing.assert_array_equal(tau, expected)
+        last = expected
 
 
 def test_desired_force_direction():

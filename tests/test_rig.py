@@ -235,3 +235,21 @@ def test_surface_out_of_reach_is_refused():
 def test_malformed_parameters_are_named(make, message):
     with pytest.raises(ValueError, match=message):
         make()
+
+
+def test_external_torque_equals_the_contact_forces_applied_at_their_points(robot):
+    """The constraint-row route of external_torque is the sum of mj_applyFT of each force of
+    contact_forces (frictional contact: normal and tangential rows)."""
+    scene = SceneConfig(surface=SurfaceConfig(rpy_deg=(-6.0, 8.0, 0.0), point=(0.62, 0.17, 0.258),
+                                              friction=0.3))
+    with Plant(scene, visuals=False) as plant:
+        m, d = plant.model, plant.data
+        press(plant, robot, 10.0, 1.0, direction=np.array([0.3, 0.2, -1.0]) / np.sqrt(1.13))
+        assert plant.in_contact() and d.contact.dim[0] == 3
+        for _ in range(20):
+            press(plant, robot, 10.0, 0.005, direction=np.array([0.3, 0.2, -1.0]) / np.sqrt(1.13))
+            expected = np.zeros(7)
+            for bid, f, point in plant.contact_forces():
+                mujoco.mj_applyFT(m, d, f, np.zeros(3), point, bid, expected)
+            np.testing.assert_allclose(plant.external_torque(), expected, rtol=0, atol=1e-12)
+        assert np.linalg.norm(expected) > 1.0

@@ -1,0 +1,155 @@
+"""Controller benchmark: the cost of one 1 kHz control step, and the headless real-time factor.
+
+    python benchmarks/bench_controller.py [--quick] [--reps N] [--runs N] [--seconds S]
+
+Times, on the default scenario's state 3 s into the run (the tool pressing on the surface):
+
+  (a) the raw Pinocchio calls one step needs, called bare (exactly those `robot.terms` makes)
+  (b) `robot.terms`  (c) the HVFC law  (d) the torque guard
+  (e) the controller step b + c + d, and its ratio to (a)
+  (f) the headless real-time factor of `runner.run` on assets/scenarios/default.toml with
+      projected and with rendered vision (median of `--runs` runs).
+
+Each micro-figure is the median over `--reps` batches of `--batch` calls
+(`time.perf_counter` around each batch, divided by the batch size), after warm-up; the
+batches of all figures are interleaved. In (c) and (e) the law computes zeta itself (the
+loop computes it once, for F_d, and passes it). The [refs] column divides by the time of a
+numpy add of two 7-vectors measured alongside: on a shared virtual machine the speed changes
+in steps (up to 2x here), and figures in refs stay comparable across them.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import os
+import statistics
+import time
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+import numpy as np  # noqa: E402
+import pinocchio as pin  # noqa: E402
+
+from hvfc_viewer.control import Measurements, References, desired_force, hvfc  # noqa: E402
+from hvfc_viewer.loop import Loop  # noqa: E402
+from hvfc_viewer.paths import ASSETS_DIR  # noqa: E402
+from hvfc_viewer.runner import run  # noqa: E402
+from hvfc_viewer.scenario import load_scenario  # noqa: E402
+
+DEFAULT = ASSETS_DIR / "scenarios" / "default.toml"
+LWA = pin.LOCAL_WORLD_ALIGNED
+TARGETS = {"step_us": 25.0, "ratio": 4.0, "rtf_project": 15.0, "rtf_render": 2.5}
+
+
+def raw_pinocchio(m, d, f, q, dq) -> None:
+    """The Pinocchio calls `PandaModel.terms` makes, bare (no copies, no Python around)."""
+    pin.crba(m, d, q)
+    pin.computeMinverse(m, d, q)
+    pin.computeGeneralizedGravity(m, d, q)
+    pin.computeCoriolisMatrix(m, d, q, dq)
+    pin.updateFramePlacement(m, d, f)
+    pin.getFrameJacobian(m, d, f, LWA)
+    pin.getFrameJacobianTimeVariation(m, d, f, LWA)
+
+
+def per_call_us(fns: dict, reps: int, batch: int, warmup: int = 200) -> dict[str, float]:
+    """Median wall time of one call [us] of each function: median over `reps` batches of
+    `batch` calls. The functions' batches are interleaved (round robin), so a change in the
+    machine's load (other processes on the 2 cores) affects all figures alike."""
+    for fn in fns.values():
+        for _ in range(warmup):
+            fn()
+    times: dict[str, list[float]] = {k: [] for k in fns}
+    clock = time.perf_counter
+    for _ in range(reps):
+        for k, fn in fns.items():
+            t0 = clock()
+            for _ in range(batch):
+                fn()
+            times[k].append(clock() - t0)
+    return {k: statistics.median(v) / batch * 1e6 for k, v in times.items()}
+
+
+def pressing_state(seconds: float = 3.0):
+    """A loop advanced `seconds` into the default scenario, and the law's inputs there."""
+    loop = Loop(load_scenario(DEFAULT), vision="project", log=False)
+    for _ in range(int(round(seconds / loop.dt))):
+        loop.tick()
+    plant, robot, cam = loop.plant, loop.robot, loop.camera
+    q, dq = plant.data.qpos.copy(), plant.data.qvel.copy()
+    F_e, tau_e = plant.wrist_force(), plant.external_torque()
+    terms = robot.terms(q, dq)
+    p = cam.project(terms.x)[:2]
+    p_d = np.array(loop.target(plant.time), float)
+    zeta = cam.ray(0.5 * (p + p_d))
+    meas = Measurements(q, dq, p, F_e, tau_e)
+    ref = References(p_d, desired_force(F_e, zeta, loop.f_d), loop.q_d)
+    return loop, q, dq, terms, meas, ref
+
+
+def real_time_factor(vision: str, seconds: float, runs: int) -> tuple[float, list[float]]:
+    sc = dataclasses.replace(load_scenario(DEFAULT), duration=seconds)
+    rtfs = [run(sc, vision=vision)["real_time_factor"] for _ in range(runs)]
+    return statistics.median(rtfs), rtfs
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true",
+                    help="fewer repetitions: --reps 300 --runs 1 --seconds 3")
+    ap.add_argument("--reps", type=int, default=3000, help="batches per micro-figure")
+    ap.add_argument("--batch", type=int, default=20, help="calls per batch")
+    ap.add_argument("--runs", type=int, default=3, help="headless runs per vision mode")
+    ap.add_argument("--seconds", type=float, default=10.0, help="simulated seconds per run")
+    ap.add_argument("--no-rtf", action="store_true", help="skip the headless runs")
+    args = ap.parse_args()
+    if args.quick:
+        args.reps, args.runs, args.seconds = 300, 1, 3.0
+
+    loop, q, dq, terms, meas, ref = pressing_state()
+    robot, gains, cam, guard = loop.robot, loop.gains, loop.camera, loop.guard
+    m, d, f = robot.model, robot.data, robot.tool_frame_id
+
+    def step():
+        t = robot.terms(q, dq)
+        guard(hvfc(t, meas, ref, gains, cam).tau)
+
+    tau = hvfc(terms, meas, ref, gains, cam).tau
+    v7, w7 = q.copy(), dq.copy()
+    us = per_call_us({
+        "ref": lambda: v7 + w7,
+        "a": lambda: raw_pinocchio(m, d, f, q, dq),
+        "b": lambda: robot.terms(q, dq),
+        "c": lambda: hvfc(terms, meas, ref, gains, cam),
+        "d": lambda: guard(tau),
+        "e": step,
+    }, args.reps, args.batch)
+    a, b, c, g, e = (us[k] for k in "abcde")
+    reps, batch = args.reps, args.batch
+
+    r = us["ref"]
+    print(f"load average (1 min) {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores; "
+          f"reference: numpy add of two 7-vectors {r:.3f} us")
+    print(f"controller step, median of {reps} x {batch} calls       [us]  [refs]  (target)")
+    print(f"  (a) raw Pinocchio calls          {a:7.2f} {a / r:6.1f}")
+    print(f"  (b) robot.terms                  {b:7.2f} {b / r:6.1f}")
+    print(f"  (c) law (hvfc)                   {c:7.2f} {c / r:6.1f}")
+    print(f"  (d) torque guard                 {g:7.2f} {g / r:6.1f}")
+    print(f"  (e) controller step b+c+d        {e:7.2f} {e / r:6.1f}  "
+          f"(<= {TARGETS['step_us']:g} us)")
+    print(f"      b + c + d, each alone        {b + c + g:7.2f} {(b + c + g) / r:6.1f}")
+    print(f"      ratio e / a                  {e / a:7.2f}         (<= {TARGETS['ratio']:g})")
+    if args.no_rtf:
+        return
+    print(f"headless real-time factor, {args.seconds:g} s simulated, median of {args.runs} runs")
+    for vision, key in (("project", "rtf_project"), ("render", "rtf_render")):
+        med, rtfs = real_time_factor(vision, args.seconds, args.runs)
+        tick_us = 1e3 / med  # [us] wall per 1 ms tick
+        runs = ", ".join(f"{x:.2f}" for x in rtfs)
+        print(f"  (f) --vision {vision:8s}          {med:7.2f} x  (>= {TARGETS[key]:g})   "
+              f"{tick_us:6.1f} us/tick   runs: {runs}")
+
+
+if __name__ == "__main__":
+    main()
