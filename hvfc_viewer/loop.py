@@ -151,7 +151,8 @@ class Loop:
         """Queue `command(loop)` for the start of the next tick (thread-safe)."""
         self._commands.append(command)
 
-    def _apply_commands(self) -> None:
+    def apply_commands(self) -> None:
+        """Apply the queued commands now (the tick does this first)."""
         while self._commands:
             self._commands.popleft()(self)
 
@@ -214,7 +215,7 @@ class Loop:
     # -- the tick ------------------------------------------------------------------------
     def tick(self) -> None:
         if self._commands:
-            self._apply_commands()
+            self.apply_commands()
         plant, robot, camera = self.plant, self.robot, self.camera
         data = plant.data
         t = float(data.time)

@@ -177,7 +177,7 @@ class RealtimeRunner:
         while not self._stop.is_set():
             now = time.perf_counter()
             if self._paused:
-                loop._apply_commands()  # reset and the like still work while paused
+                loop.apply_commands()  # reset and the like still work while paused
                 self._rtf_samples.clear()
                 if now >= next_publish:
                     self._publish(now)

@@ -157,3 +157,39 @@ def test_surface_normal_follows_rpy():
     np.testing.assert_allclose(rpy_matrix((0, 0, 0))[:, 2], [0, 0, 1])
     np.testing.assert_allclose(rpy_matrix((0, 90, 0))[:, 2], [1, 0, 0], atol=1e-12)
     np.testing.assert_allclose(rpy_matrix((-90, 0, 0))[:, 2], [0, 1, 0], atol=1e-12)
+
+
+def test_a_non_finite_command_is_never_sent_and_is_reported():
+    """A NaN from the sensors for 5 ticks: the guard holds the last safe torque, counts
+    the refusals, and the loop runs on and recovers."""
+    from hvfc_viewer.loop import Loop
+
+    sc = regulation((0, 0, 0), duration=2.0)
+    reference = run(sc, vision="project", duration=1.501)
+    loop = Loop(sc, vision="project")
+    try:
+        real = loop.plant.wrist_force
+        for _ in range(500):
+            loop.tick()
+        calls = {"n": 0}
+
+        def broken():
+            calls["n"] += 1
+            return np.full(3, np.nan) if calls["n"] <= 5 else real()
+
+        loop.plant.wrist_force = broken
+        held = loop.guard.last.copy()
+        loop.tick()
+        np.testing.assert_array_equal(loop.log.arrays()["tau"][-1], held)
+        for _ in range(1000):
+            loop.tick()
+        a = loop.log.arrays()
+        assert loop.guard.rejected == 5 and loop.snapshot().refused_commands == 5
+        assert np.isnan(a["tau_cmd"][500:505]).any(axis=1).all()
+        assert np.all(np.isfinite(a["tau"]))
+        # and it recovers: 1 s later it is where the run without the fault is
+        e = np.linalg.norm(a["p_true"][-500:] - a["p_d"][-500:], axis=1).mean()
+        assert abs(e - reference["pixel_error_final_px"]) < 0.5, (e, reference)
+        assert loop.plant.in_contact()
+    finally:
+        loop.plant.close()
