@@ -24,9 +24,24 @@ from viser_client import ViserTestClient, free_port  # noqa: E402
 from hvfc_viewer.app import IMAGE_NODE, App  # noqa: E402
 
 
-def measure(n_clients: int, seconds: float) -> None:
+def measure(n_clients: int, seconds: float, browser: bool = False) -> None:
     app = App(port=free_port()).start()
     clients = [ViserTestClient(app.port) for _ in range(n_clients)]
+    pw = chromium = None
+    if browser:  # a real page too: Debian's chromium, headless, software WebGL
+        import shutil
+
+        from playwright.sync_api import sync_playwright
+
+        pw = sync_playwright().start()
+        chromium = pw.chromium.launch(
+            executable_path=shutil.which("chromium"), headless=True,
+            args=["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic",
+                  "--no-first-run", "--disable-background-networking",
+                  "--disable-component-update", "--disable-sync"])
+        page = chromium.new_context(viewport={"width": 1280, "height": 800}).new_page()
+        page.goto(f"http://127.0.0.1:{app.port}")
+        time.sleep(3.0)
     try:
         time.sleep(1.0)  # settle
         marks = [c.mark() for c in clients]
@@ -52,7 +67,8 @@ def measure(n_clients: int, seconds: float) -> None:
             lat.append((time.perf_counter() - t0) * 1e3)
             time.sleep(0.1)
         lat = np.array(lat)
-        print(f"{n_clients} client(s): real-time factor {(s1 - s0) / (w1 - w0):.3f}, "
+        who = f"{n_clients} client(s)" + (" + chromium" if browser else "")
+        print(f"{who}: real-time factor {(s1 - s0) / (w1 - w0):.3f}, "
               f"tick lateness p50 {np.percentile(lag, 50):.2f} ms, "
               f"p99 {np.percentile(lag, 99):.2f} ms, max {lag.max():.2f} ms; "
               f"image at client {np.mean(frames) / (w1 - w0):.1f} fps; "
@@ -60,6 +76,9 @@ def measure(n_clients: int, seconds: float) -> None:
     finally:
         for c in clients:
             c.close()
+        if chromium is not None:
+            chromium.close()
+            pw.stop()
         app.stop()
 
 
@@ -67,9 +86,13 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seconds", type=float, default=10.0)
     ap.add_argument("--clients", type=int, nargs="+", default=[1, 4])
+    ap.add_argument("--browser", action="store_true",
+                    help="also measure with one chromium page open (1 websocket client)")
     args = ap.parse_args()
     for n in args.clients:
         measure(n, args.seconds)
+    if args.browser:
+        measure(1, args.seconds, browser=True)
 
 
 if __name__ == "__main__":

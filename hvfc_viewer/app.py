@@ -53,6 +53,9 @@ FORCE_ARROW_SCALE = 0.015  # [m/N]
 PLOT_SECONDS = 10.0
 GRAZING = 0.5  # |zeta . n| below this: force control degrades (Remark 2)
 GRAB_LINKS = tuple(f"panda_link{i}" for i in range(1, 8))
+# Shadow maps are the costliest part of drawing the page with software WebGL (a browser
+# on this machine shares its two cores with the simulation): none.
+NO_SHADOWS = dict(cast_shadow=False, receive_shadow=False)
 
 
 def mat_to_wxyz(R: np.ndarray) -> np.ndarray:
@@ -214,10 +217,11 @@ class App:
             for vm in meshes[key]:
                 rgb = tuple(int(255 * c) for c in vm.rgba[:3])
                 scene.add_mesh_simple(f"/robot/{body}/{vm.name}", vm.vertices @ Rz.T,
-                                      vm.faces, color=rgb, flat_shading=False)
+                                      vm.faces, color=rgb, flat_shading=False,
+                                      **NO_SHADOWS)
         surf = sc.scene.surface
         R_s = surf.rotation
-        scene.add_box("/surface", color=(150, 160, 140),
+        scene.add_box("/surface", color=(150, 160, 140), **NO_SHADOWS,
                       dimensions=(surf.size[0], surf.size[1], 0.01),
                       position=np.array(surf.point) - 0.005 * R_s[:, 2],
                       wxyz=mat_to_wxyz(R_s))
