@@ -23,6 +23,8 @@ from viser_client import ViserTestClient, free_port  # noqa: E402
 
 from hvfc_viewer.app import IMAGE_NODE, App  # noqa: E402
 
+VIEWPORT = [1280, 800]  # [px] of the chromium page
+
 
 def measure(n_clients: int, seconds: float, browser: bool = False) -> None:
     app = App(port=free_port()).start()
@@ -39,7 +41,8 @@ def measure(n_clients: int, seconds: float, browser: bool = False) -> None:
             args=["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic",
                   "--no-first-run", "--disable-background-networking",
                   "--disable-component-update", "--disable-sync"])
-        page = chromium.new_context(viewport={"width": 1280, "height": 800}).new_page()
+        viewport = {"width": VIEWPORT[0], "height": VIEWPORT[1]}
+        page = chromium.new_context(viewport=viewport).new_page()
         page.goto(f"http://127.0.0.1:{app.port}")
         time.sleep(3.0)
     try:
@@ -88,7 +91,9 @@ def main() -> None:
     ap.add_argument("--clients", type=int, nargs="+", default=[1, 4])
     ap.add_argument("--browser", action="store_true",
                     help="also measure with one chromium page open (1 websocket client)")
+    ap.add_argument("--viewport", type=int, nargs=2, default=VIEWPORT, metavar=("W", "H"))
     args = ap.parse_args()
+    VIEWPORT[:] = args.viewport
     for n in args.clients:
         measure(n, args.seconds)
     if args.browser:
