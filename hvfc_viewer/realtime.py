@@ -36,7 +36,7 @@ class Published:
     body_quat: np.ndarray  # (nbody, 4) wxyz
     grab_point: np.ndarray | None  # [m] world point the gizmo spring pulls (None: off)
     rtf: float  # real-time factor over the last second
-    behind: bool  # slower than real time right now
+    behind: bool  # slower than real time: a deficit was dropped within the last second
     paused: bool
     spring_force: np.ndarray  # [N] world, the gizmo's force on the link
 
@@ -174,6 +174,7 @@ class RealtimeRunner:
         loop = self.loop
         wall0, sim0 = time.perf_counter(), loop.plant.time
         next_publish = wall0
+        last_drop = -float("inf")  # wall-clock time the deficit was last dropped
         while not self._stop.is_set():
             now = time.perf_counter()
             if self._paused:
@@ -199,9 +200,10 @@ class RealtimeRunner:
                     break
             now = time.perf_counter()
             lag = sim0 + (now - wall0) - loop.plant.time
-            self._behind = lag > MAX_LAG
-            if self._behind:  # cannot keep up: run slower than real time
+            if lag > MAX_LAG:  # cannot keep up: drop the deficit, run slower than real time
                 wall0 = now - (loop.plant.time - sim0)
+                last_drop = now
+            self._behind = now - last_drop < RTF_WINDOW
             self._rtf_samples.append((now, loop.plant.time))
             while self._rtf_samples and now - self._rtf_samples[0][0] > RTF_WINDOW:
                 self._rtf_samples.popleft()

@@ -1,0 +1,74 @@
+"""The real-time runner: pacing, falling behind honestly, commands from other threads."""
+
+import time
+
+import numpy as np
+import pytest
+
+from hvfc_viewer.loop import Loop
+from hvfc_viewer.realtime import RealtimeRunner
+from hvfc_viewer.scenario import scenario_from_dict
+
+
+@pytest.fixture()
+def loop():
+    return Loop(scenario_from_dict({"duration": 60.0}), vision="project", log=False)
+
+
+def test_runs_at_real_time(loop):
+    r = RealtimeRunner(loop)
+    r.start()
+    try:
+        time.sleep(0.3)
+        t0, w0 = r.latest().snapshot.t, time.perf_counter()
+        time.sleep(1.5)
+        rate = (r.latest().snapshot.t - t0) / (time.perf_counter() - w0)
+        assert rate == pytest.approx(1.0, abs=0.1)
+        assert not r.latest().behind
+    finally:
+        r.stop()
+
+
+def test_a_machine_too_slow_runs_slower_than_real_time_and_says_so(loop):
+    tick = loop.tick
+
+    def slow_tick():  # 2 ms of wall clock per 1 ms of simulated time
+        t = time.perf_counter()
+        tick()
+        while time.perf_counter() - t < 0.002:
+            pass
+
+    loop.tick = slow_tick
+    r = RealtimeRunner(loop)
+    r.start()
+    try:
+        time.sleep(2.0)
+        pub = r.latest()
+        assert pub.behind
+        assert 0.3 < pub.rtf < 0.6
+        # it does not try to catch up later: the deficit is dropped, not banked
+        loop.tick = tick
+        time.sleep(1.5)
+        assert 0.9 < r.latest().rtf < 1.1
+        assert not r.latest().behind
+    finally:
+        r.stop()
+
+
+def test_commands_from_other_threads_apply_and_bad_ones_are_recorded(loop):
+    r = RealtimeRunner(loop)
+    r.start()
+    try:
+        r.submit(lambda lp: setattr(lp, "f_d", 5.0))
+        r.grab("panda_link9", np.zeros(3))  # not a link: refused, the loop runs on
+        t0 = time.time()
+        while (loop.f_d != 5.0 or not r.errors) and time.time() - t0 < 5:
+            time.sleep(0.01)
+        assert loop.f_d == 5.0
+        assert "unknown link 'panda_link9'" in r.errors[-1]
+        t = r.latest().snapshot.t
+        time.sleep(0.2)
+        assert r.latest().snapshot.t > t and r.alive
+    finally:
+        r.stop()
+    assert not r.alive
