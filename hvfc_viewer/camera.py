@@ -10,6 +10,7 @@ the right and v downward, in pixel-index coordinates (the centre of the top-left
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -106,11 +107,14 @@ class PinholeCamera:
         """Depth-independent image Jacobian A = R - p r_3^T (eq. 4)."""
         return self.R - np.outer(p, self.R[2])
 
-    def ray(self, p: np.ndarray) -> np.ndarray:
-        """Unit direction in {B} of the ray through pixel p, pointing away from the camera."""
-        p = np.array([p[0], p[1], 1.0])
-        d = self.R_inv @ p
-        return d / np.linalg.norm(d)
+    def ray(self, p) -> np.ndarray:
+        """Unit direction in {B} of the ray through pixel p, pointing away from the camera:
+        R^-1 [u, v, 1] normalised (in floats: the 1 kHz loop calls it)."""
+        (a, b, c), (d, e, f), (g, h, i) = self.R_inv_rows
+        u, v = float(p[0]), float(p[1])
+        z0, z1, z2 = a * u + b * v + c, d * u + e * v + f, g * u + h * v + i
+        n = math.sqrt(z0 * z0 + z1 * z1 + z2 * z2)
+        return np.array((z0 / n, z1 / n, z2 / n))
 
     def in_image(self, p: np.ndarray, margin: float = 0.0) -> bool:
         return bool(margin <= p[0] <= self.width - 1 - margin

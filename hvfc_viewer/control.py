@@ -186,19 +186,11 @@ def inv_sym3(A: np.ndarray) -> tuple[np.ndarray, tuple[float, ...]]:
     return np.array(inv).reshape(3, 3), inv
 
 
-def _ray(R_inv: list, e0: float, e1: float) -> tuple[float, float, float]:
-    """The unit vector R^-1 eta / |R^-1 eta|, eta = (e0, e1, 1), in floats."""
-    (a, b, c), (d, e, f), (g, h, i) = R_inv
-    z0, z1, z2 = a * e0 + b * e1 + c, d * e0 + e * e1 + f, g * e0 + h * e1 + i
-    n = math.sqrt(z0 * z0 + z1 * z1 + z2 * z2)
-    return z0 / n, z1 / n, z2 / n
-
-
 def line_of_sight(camera: PinholeCamera, p, p_d) -> np.ndarray:
     """zeta of Property 1 for pixels p, p_d: the unit ray R^-1 eta through eta = (p + p_d)/2,
     pointing away from the camera (= camera.ray(eta); the law computes it the same way)."""
     e0, e1 = 0.5 * (float(p[0]) + float(p_d[0])), 0.5 * (float(p[1]) + float(p_d[1]))
-    return np.array(_ray(camera.R_inv_rows, e0, e1))
+    return camera.ray((e0, e1))
 
 
 def _law(terms: DynamicsTerms, meas: Measurements, ref: References, gains: Gains,
@@ -215,14 +207,14 @@ def _law(terms: DynamicsTerms, meas: Measurements, ref: References, gains: Gains
 
     # Property 1, from its proof: D = A^T + 1/2 r_3 p~^T = R^T - r_3 eta^T, eta = (p + p_d)/2;
     # zeta, the normalised 3rd row of [d_1 d_2 r_3]^-1, is the unit ray R^-1 eta.
-    R, R_inv, t = camera.R_rows, camera.R_inv_rows, camera.t_list
+    R, t = camera.R_rows, camera.t_list
     r3 = R[2]
     u, v = float(meas.p[0]), float(meas.p[1])
     ud, vd = float(ref.p_d[0]), float(ref.p_d[1])
     du, dv = u - ud, v - vd  # p~ = (du, dv, 0)
     e0, e1 = 0.5 * (u + ud), 0.5 * (v + vd)  # eta = (e0, e1, 1)
     if zeta is None:
-        zeta = np.array(_ray(R_inv, e0, e1))
+        zeta = camera.ray((e0, e1))
     z = zeta.tolist()
 
     # Terms premultiplied by Lambda: Jdot dq, J M^-1 tau_e and Omega dx, where

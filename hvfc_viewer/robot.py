@@ -88,8 +88,6 @@ class PandaModel:
         self.data = model.createData()
         self.q_lower = model.lowerPositionLimit.copy()
         self.q_upper = model.upperPositionLimit.copy()
-        self.dq_limit = model.velocityLimit.copy()
-        self.tool_placement_in_joint = placement  # Q relative to joint 7's frame
         self._com = link_com_offsets(self.urdf)
 
     # -- the terms the control law needs, at one (q, dq) --------------------------------
@@ -123,10 +121,6 @@ class PandaModel:
         pin.forwardKinematics(self.model, self.data, q)
         placement = pin.updateFramePlacement(self.model, self.data, self.tool_frame_id)
         return placement.translation.copy()
-
-    def frame_pose(self, q: np.ndarray, frame: str) -> pin.SE3:
-        pin.forwardKinematics(self.model, self.data, q)
-        return pin.updateFramePlacement(self.model, self.data, self.model.getFrameId(frame)).copy()
 
     def link_com(self, link: str) -> np.ndarray:
         """The link's own centre of mass in its frame [m] (URDF <inertial>)."""
