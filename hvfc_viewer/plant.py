@@ -175,7 +175,7 @@ def check_scene(scene: SceneConfig, robot: PandaModel) -> None:
                           "surface at q0; move surface.point")
 
 
-def _add_visuals(robot: mujoco.MjSpec, mesh_fraction: float) -> int:
+def _add_visuals(spec: mujoco.MjSpec, mesh_fraction: float) -> int:
     from .meshes import load_visual_meshes
 
     meshes = load_visual_meshes(fraction=mesh_fraction)
@@ -183,10 +183,10 @@ def _add_visuals(robot: mujoco.MjSpec, mesh_fraction: float) -> int:
     placements = [(VISUAL_LINKS[k], k, 0.0) for k in VISUAL_LINKS]
     placements += [(body, "finger", yaw) for body, yaw in FINGERS.items()]
     for body_name, key, yaw in placements:
-        body = robot.body(body_name)
+        body = spec.body(body_name)
         for vm in meshes[key]:
             mesh_name = f"{body_name}_{vm.name}"
-            robot.add_mesh(name=mesh_name, uservert=vm.vertices.ravel().tolist(),
+            spec.add_mesh(name=mesh_name, uservert=vm.vertices.ravel().tolist(),
                            userface=vm.faces.ravel().tolist(),
                            inertia=mujoco.mjtMeshInertia.mjMESH_INERTIA_SHELL)
             body.add_geom(type=mujoco.mjtGeom.mjGEOM_MESH, meshname=mesh_name,
@@ -199,8 +199,13 @@ def _add_visuals(robot: mujoco.MjSpec, mesh_fraction: float) -> int:
 
 
 def build_model(scene: SceneConfig | None = None, mesh_fraction: float = 0.10,
-                visuals: bool = True) -> tuple[mujoco.MjModel, ModelInfo]:
-    """Compile the world for `scene`. `visuals=False` skips the visual meshes (tests)."""
+                visuals: bool = True) -> tuple[mujoco.MjModel, mujoco.MjModel, ModelInfo]:
+    """Compile the world for `scene`: (physics model, render model, info).
+
+    The render model is the physics model plus the robot's visual meshes (massless,
+    collision-free geoms): the physics never pays for them. `visuals=False` skips them
+    (tests); the two models are then one.
+    """
     scene = scene or SceneConfig()
     panda = PandaModel()
     check_scene(scene, panda)
@@ -248,7 +253,6 @@ def build_model(scene: SceneConfig | None = None, mesh_fraction: float = 0.10,
                            gaintype=mujoco.mjtGain.mjGAIN_FIXED, gainprm=[1.0] + [0.0] * 9,
                            biastype=mujoco.mjtBias.mjBIAS_NONE,
                            ctrlrange=[-limit, limit], ctrllimited=True)
-    triangles = _add_visuals(robot, mesh_fraction) if visuals else 0
 
     world = mujoco.MjSpec.from_file(str(ASSETS_DIR / "scene.xml"))
     _quietly(lambda: world.worldbody.add_frame().attach_body(robot.body("panda_link0"), "", ""))
@@ -273,8 +277,12 @@ def build_model(scene: SceneConfig | None = None, mesh_fraction: float = 0.10,
     world.visual.global_.offheight = max(cam.height, 480)
 
     model = _quietly(world.compile)
-    return model, ModelInfo(hand_mass=hand_mass, contact_effective_mass=m_eff,
-                            solref=solref, mesh_triangles=triangles)
+    triangles, render_model = 0, model
+    if visuals:
+        triangles = _add_visuals(world, mesh_fraction)
+        render_model = _quietly(world.compile)
+    return model, render_model, ModelInfo(hand_mass=hand_mass, contact_effective_mass=m_eff,
+                                          solref=solref, mesh_triangles=triangles)
 
 
 class _SensorViews:
@@ -307,8 +315,11 @@ class Plant:
     def __init__(self, scene: SceneConfig | None = None, mesh_fraction: float = 0.10,
                  visuals: bool = True) -> None:
         self.scene = scene or SceneConfig()
-        self.model, self.info = build_model(self.scene, mesh_fraction, visuals)
+        self.model, self.render_model, self.info = build_model(self.scene, mesh_fraction,
+                                                               visuals)
         self.data = mujoco.MjData(self.model)
+        self._render_data = (self.data if self.render_model is self.model
+                             else mujoco.MjData(self.render_model))
         m = self.model
         self.dt = float(m.opt.timestep)
         self._hand = m.body(HAND).id
@@ -519,16 +530,22 @@ class Plant:
         return PinholeCamera.from_mujoco(d.cam_xpos[self._camera], d.cam_xmat[self._camera],
                                          cam.fovy_deg, cam.width, cam.height)
 
-    def render(self) -> np.ndarray:
-        """The eye-to-hand camera's RGB image (H, W, 3) uint8.
+    def _render_state(self) -> mujoco.MjData:
+        """The render model's data at the plant's current joint positions."""
+        rd = self._render_data
+        if rd is not self.data:
+            rd.qpos[:] = self.data.qpos
+            mujoco.mj_kinematics(self.render_model, rd)
+            mujoco.mj_camlight(self.render_model, rd)
+        return rd
 
-        Like the sensors, it shows the state of the last computed kinematics (after a step:
-        the state the step started from).
-        """
+    def render(self) -> np.ndarray:
+        """The eye-to-hand camera's RGB image (H, W, 3) uint8 at the current joint positions
+        (with visuals=False: of the last computed kinematics)."""
         if self._renderer is None:
             cam = self.scene.camera
-            self._renderer = mujoco.Renderer(self.model, cam.height, cam.width)
-        self._renderer.update_scene(self.data, self._camera, self._scene_option)
+            self._renderer = mujoco.Renderer(self.render_model, cam.height, cam.width)
+        self._renderer.update_scene(self._render_state(), self._camera, self._scene_option)
         self.last_image = self._renderer.render()  # kept for displays: the frame vision saw
         return self.last_image
 
@@ -539,11 +556,12 @@ class Plant:
         """
         cam = self.scene.camera
         if self._seg_renderer is None:
-            self._seg_renderer = mujoco.Renderer(self.model, cam.height, cam.width)
+            self._seg_renderer = mujoco.Renderer(self.render_model, cam.height, cam.width)
             self._seg_renderer.enable_segmentation_rendering()
-        self._seg_renderer.update_scene(self.data, self._camera, self._scene_option)
+        self._seg_renderer.update_scene(self._render_state(), self._camera, self._scene_option)
         seg = self._seg_renderer.render()
-        visible = np.count_nonzero((seg[..., 0] == self._marker_geom)
+        marker = self.render_model.geom(MARKER).id  # ids differ between the two models
+        visible = np.count_nonzero((seg[..., 0] == marker)
                                    & (seg[..., 1] == mujoco.mjtObj.mjOBJ_GEOM))
         pin_cam = self.camera_model()
         radius_px = pin_cam.K[1, 1] * MARKER_RADIUS / pin_cam.depth(self.tool_position())
