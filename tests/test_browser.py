@@ -67,7 +67,13 @@ def test_click_in_the_browser_moves_the_tip_there():
                 page.wait_for_function(f"() => ({SCREEN_POINT_JS})({args}) !== null",
                                        timeout=30000)
                 wait_until(lambda: app.images_sent > 10, 20, "the camera image stream")
-                # a target 25 px from where the tip is now
+
+                def error():
+                    s = app.runner.latest().snapshot
+                    return float(np.linalg.norm(s.p_true - s.p_d))
+
+                # the tip first settles on the scenario's target; then a clean 25 px step
+                wait_until(lambda: error() < 0.5, 60, "the tip to settle on the first target")
                 p0 = app.runner.latest().snapshot.p_true
                 u, v = float(np.round(p0[0] + 20.0)), float(np.round(p0[1] + 15.0))
                 x, y = page.evaluate(SCREEN_POINT_JS, [IMAGE_NODE, u, v, panel.W, panel.H,
@@ -79,11 +85,13 @@ def test_click_in_the_browser_moves_the_tip_there():
                            "p_d to follow the click")
                 assert np.linalg.norm(app.loop.p_d_fixed - [u, v]) < 3.0
 
-                def error():
-                    s = app.runner.latest().snapshot
-                    return float(np.linalg.norm(s.p_true - s.p_d))
+                def error_to_click():
+                    return float(np.linalg.norm(app.runner.latest().snapshot.p_true - [u, v]))
 
-                wait_until(lambda: error() < 2.0, 60, "the tip to reach the clicked pixel")
+                assert error_to_click() > 20.0
+                wait_until(lambda: error_to_click() < 2.0, 60, "the tip to reach the click")
+                time.sleep(1.0)  # and it stays there
+                assert error() < 2.0 and error_to_click() < 2.0
                 ARTIFACTS.mkdir(exist_ok=True)
                 page.screenshot(path=str(ARTIFACTS / "browser_click.png"))
             finally:
