@@ -2,6 +2,8 @@ import os
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
+import time  # noqa: E402
+
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 
@@ -29,3 +31,15 @@ def press(plant: Plant, robot: PandaModel, force: float, seconds: float,
         t = robot.terms(plant.data.qpos, plant.data.qvel)
         tau = t.C @ plant.data.qvel + t.g + t.J.T @ (-force * n) - damping * plant.data.qvel
         plant.step(tau)
+
+
+def wait_until(predicate, timeout=10.0, what="condition"):
+    """Poll `predicate` until it returns something true, and return that; TimeoutError
+    naming `what` after `timeout` s."""
+    t0 = time.time()
+    while time.time() - t0 < timeout:
+        value = predicate()
+        if value:
+            return value
+        time.sleep(0.02)
+    raise TimeoutError(f"timed out after {timeout} s waiting for {what}")

@@ -8,19 +8,10 @@ import time
 import cv2
 import numpy as np
 import pytest
+from conftest import wait_until
 from viser_client import ViserTestClient, free_port, matching
 
 from hvfc_viewer.app import IMAGE_NODE, App
-
-
-def wait_until(predicate, timeout=10.0, what="condition"):
-    t0 = time.time()
-    while time.time() - t0 < timeout:
-        value = predicate()
-        if value:
-            return value
-        time.sleep(0.02)
-    raise TimeoutError(f"timed out waiting for {what}")
 
 
 @pytest.fixture(scope="module")

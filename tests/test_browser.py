@@ -10,6 +10,7 @@ import time
 
 import numpy as np
 import pytest
+from conftest import wait_until
 from viser_client import free_port
 
 from hvfc_viewer.app import IMAGE_NODE, App
@@ -38,15 +39,6 @@ SCREEN_POINT_JS = """([name, u, v, W, H, rw, rh]) => {
   const rect = document.querySelector("canvas").getBoundingClientRect();
   return [rect.left + (p.x + 1) / 2 * rect.width, rect.top + (1 - p.y) / 2 * rect.height];
 }"""
-
-
-def wait_until(predicate, timeout, what):
-    t0 = time.time()
-    while time.time() - t0 < timeout:
-        if predicate():
-            return
-        time.sleep(0.05)
-    raise TimeoutError(f"timed out after {timeout} s waiting for {what}")
 
 
 def test_click_in_the_browser_moves_the_tip_there():
