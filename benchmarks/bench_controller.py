@@ -6,7 +6,9 @@ Times, on the default scenario's state 3 s into the run (the tool pressing on th
 
   (a) the raw Pinocchio calls one step needs, called bare (exactly those `robot.terms` makes)
   (b) `robot.terms`  (c) the HVFC law  (d) the torque guard
-  (e) the controller step b + c + d, and its ratio to (a)
+  (e) the controller step b + c + d through the public functions, and its ratio to (a)
+  (e') the step as the loop runs it: `robot.terms` and `kernels.controller_step` (zeta,
+      the shaped f_d, F_d, the law, the guard and the log row, in one compiled call)
   (f) the headless real-time factor of `runner.run` on assets/scenarios/default.toml with
       projected and with rendered vision (median of `--runs` runs).
 
@@ -31,6 +33,7 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 import numpy as np  # noqa: E402
 import pinocchio as pin  # noqa: E402
 
+from hvfc_viewer import kernels as kn  # noqa: E402
 from hvfc_viewer.control import Measurements, References, desired_force, hvfc  # noqa: E402
 from hvfc_viewer.loop import Loop  # noqa: E402
 from hvfc_viewer.paths import ASSETS_DIR  # noqa: E402
@@ -45,7 +48,6 @@ TARGETS = {"step_us": 25.0, "ratio": 4.0, "rtf_project": 15.0, "rtf_render": 2.5
 def raw_pinocchio(m, d, f, q, dq) -> None:
     """The Pinocchio calls `PandaModel.terms` makes, bare (no copies, no Python around)."""
     pin.crba(m, d, q)
-    pin.computeMinverse(m, d, q)
     pin.computeGeneralizedGravity(m, d, q)
     pin.computeCoriolisMatrix(m, d, q, dq)
     pin.updateFramePlacement(m, d, f)
@@ -116,6 +118,15 @@ def main() -> None:
         guard(hvfc(t, meas, ref, gains, cam).tau)
 
     tau = hvfc(terms, meas, ref, gains, cam).tau
+    fparams, fstate, cols = loop._fparams, loop._fstate.copy(), loop._cols
+    last, row, law_out = guard.last.copy(), loop._row.copy(), loop._law_out.copy()
+
+    def loop_step():
+        t = robot.terms(q, dq)
+        kn.controller_step(t.J, t.M, t.C, t.dJ, t.g, t.x, q, dq, meas.p, meas.F_e,
+                           meas.tau_e, ref.p_d, loop.q_d, gains.packed, cam.packed, True,
+                           fparams, fstate, last, guard.limits, guard.max_delta, law_out,
+                           row, cols)
     v7, w7 = q.copy(), dq.copy()
     us = per_call_us({
         "ref": lambda: v7 + w7,
@@ -124,8 +135,9 @@ def main() -> None:
         "c": lambda: hvfc(terms, meas, ref, gains, cam),
         "d": lambda: guard(tau),
         "e": step,
+        "l": loop_step,
     }, args.reps, args.batch)
-    a, b, c, g, e = (us[k] for k in "abcde")
+    a, b, c, g, e, lp = (us[k] for k in "abcdel")
     reps, batch = args.reps, args.batch
 
     r = us["ref"]
@@ -140,6 +152,9 @@ def main() -> None:
           f"(<= {TARGETS['step_us']:g} us)")
     print(f"      b + c + d, each alone        {b + c + g:7.2f} {(b + c + g) / r:6.1f}")
     print(f"      ratio e / a                  {e / a:7.2f}         (<= {TARGETS['ratio']:g})")
+    print(f"  (e') the loop's step             {lp:7.2f} {lp / r:6.1f}  "
+          f"(<= {TARGETS['step_us']:g} us)")
+    print(f"      ratio e' / a                 {lp / a:7.2f}         (<= {TARGETS['ratio']:g})")
     if args.no_rtf:
         return
     print(f"headless real-time factor, {args.seconds:g} s simulated, median of {args.runs} runs")

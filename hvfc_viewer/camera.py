@@ -53,6 +53,8 @@ class PinholeCamera:
     R_rows: list = field(init=False, repr=False)
     R_inv_rows: list = field(init=False, repr=False)
     t_list: list = field(init=False, repr=False)
+    # R, t and R^-1 in one array, for the compiled law (layout kernels.C_*)
+    packed: np.ndarray = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
         R = self.K @ self.cRb
@@ -62,6 +64,8 @@ class PinholeCamera:
         object.__setattr__(self, "R_rows", self.R.tolist())
         object.__setattr__(self, "R_inv_rows", self.R_inv.tolist())
         object.__setattr__(self, "t_list", self.t.tolist())
+        packed = np.concatenate([self.R.ravel(), self.t, self.R_inv.ravel()])
+        object.__setattr__(self, "packed", packed)
 
     @classmethod
     def from_pose(cls, position, look_at, fovy_deg: float, width: int, height: int):

@@ -18,17 +18,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from . import kernels as kn
 from .camera import PinholeCamera
-from .control import (
-    LAWS,
-    Gains,
-    LawOutput,
-    Measurements,
-    References,
-    TorqueGuard,
-    desired_force,
-    line_of_sight,
-)
+from .control import LAWS, PROJECTS_FORCE, Gains, LawOutput, TorqueGuard
 from .plant import Plant
 from .robot import TOOL_OFFSET, TOOL_PARENT_FRAME, TORQUE_LIMITS, TORQUE_RATE_LIMIT, PandaModel
 from .scenario import Scenario
@@ -36,6 +28,8 @@ from .vision import CameraStream, Detection, detect_marker
 
 VISION_MODES = ("render", "project")
 Command = Callable[["Loop"], None]
+CONTACT_RELEASE = 0.05  # [s] without contact before the force reference returns to the approach
+DIRECTION_BLEND = 1.0  # [N] below it F_d's direction blends from the measured force into zeta
 
 
 @dataclass(frozen=True)
@@ -78,6 +72,9 @@ def _columns() -> dict[str, slice]:
 
 
 LOG_COLUMNS = _columns()  # name -> its columns in a log row
+# The fields kernels.controller_step writes, in its order (kernels.R_*)
+_STEP_FIELDS = ("q", "dq", "p_d", "F_e", "F_d", "tau_e", "tau_cmd", "tau", "zeta", "V",
+                "f_d_ref", "tau_h")
 (_T, _Q, _DQ, _P_MEAS, _P_TRUE, _P_D, _F_E, _F_D, _TAU_E, _TAU_CMD, _TAU, _ZETA, _V, _F_D_REF,
  _TAU_H, _CONTACT) = (LOG_COLUMNS[k] if LOG_FIELDS[k] > 1 else LOG_COLUMNS[k].start
                       for k in LOG_FIELDS)
@@ -140,11 +137,30 @@ class Loop:
                                               cam.width, cam.height)
         self.law_name = law
         self.gains = scenario.gains
-        self.f_d = scenario.force.f_d
-        self.q_d = scenario.q_d
+        self.q_d = np.array(scenario.q_d, float)
+        # The compiled controller step's inputs (kernels.controller_step): the force
+        # reference's parameters, and where the step writes its record in a log row.
+        fc = scenario.force
+        self._fparams = np.full(kn.F_SIZE, np.nan)
+        self._fparams[:kn.F_DIR] = (fc.f_d, fc.contact_threshold, fc.approach_speed, fc.ramp,
+                                   self.dt, CONTACT_RELEASE, DIRECTION_BLEND)
+        if fc.direction is not None:
+            self._fparams[kn.F_DIR:kn.F_DIR + 3] = fc.direction
+        self._cols = np.array([LOG_COLUMNS[k].start for k in _STEP_FIELDS], np.int64)
+        self._row = np.full(LOG_COLUMNS["contact"].stop, np.nan)  # when there is no log
+        self._law_out = np.zeros(kn.O_SIZE)
         self._commands: collections.deque[Command] = collections.deque()
         self.log = Log(int(math.ceil(scenario.duration / self.dt)) + 2) if log else None
         self.reset()
+
+    @property
+    def f_d(self) -> float:
+        """[N] the force set point (the shaped reference rises to it after contact)."""
+        return float(self._fparams[kn.F_FD])
+
+    @f_d.setter
+    def f_d(self, value: float) -> None:
+        self._fparams[kn.F_FD] = value
 
     # -- commands ------------------------------------------------------------------------
     def submit(self, command: Command) -> None:
@@ -170,39 +186,14 @@ class Loop:
         self._p_last: np.ndarray | None = None
         self.marker_lost_frames = 0
         self._last_frame_index = -1
-        self._contact = False
-        self._no_contact_ticks = 0
-        self._f_ref = 0.0
+        self._fstate = np.zeros(kn.S_SIZE)  # in contact, ticks without, the shaped f_d
         self.steps = 0
-        self.last: LawOutput | None = None
-        self._snapshot: Snapshot | None = None
+        self._tick_state = None
         if self.log is not None:
             self.log.n = 0
 
     def target(self, t: float) -> np.ndarray:
         return self.ellipse.ellipse(t) if self.ellipse is not None else self.p_d_fixed
-
-    def _force_reference(self, F_e: np.ndarray, zeta: np.ndarray) -> float:
-        """f_d shaped for a gentle touch: before contact the push along zeta is limited to
-        K_v v_approach / k_f (terminal speed v_approach); after first contact it rises to
-        f_d at `ramp` N/s. Contact lost for 50 ms returns to the approach."""
-        fc = self.scenario.force
-        mag = math.sqrt(F_e.dot(F_e))  # ||F_e||
-        if mag > fc.contact_threshold:
-            self._contact, self._no_contact_ticks = True, 0
-        elif self._contact:
-            self._no_contact_ticks += 1
-            if self._no_contact_ticks * self.dt > 0.05:
-                self._contact = False
-        z0, z1, z2 = zeta.tolist()
-        K_v = self.gains._diag3[1]  # its diagonal, as floats
-        k_v = z0 * (K_v[0] * z0) + z1 * (K_v[1] * z1) + z2 * (K_v[2] * z2)  # zeta^T K_v zeta
-        f_approach = min(self.f_d, k_v * fc.approach_speed / self.gains.k_f)
-        if not self._contact:
-            self._f_ref = f_approach
-        else:
-            self._f_ref = min(self.f_d, max(self._f_ref, f_approach) + fc.ramp * self.dt)
-        return self._f_ref
 
     def _apply_disturbances(self, t: float) -> None:
         active = [d for d in self.scenario.disturbances if d.start <= t < d.stop]
@@ -228,7 +219,7 @@ class Loop:
 
         if self.stream.due(t):
             if self.vision == "render":
-                det = detect_marker(plant.render())
+                det = detect_marker(plant.render(), near=self._p_last)  # track the marker
             else:
                 det = Detection(True, p_true.copy())
             self.stream.submit(t, det)
@@ -244,50 +235,44 @@ class Loop:
         p_d = self.target(t)
         p = self._p_last if self._p_last is not None else p_d  # no sight yet: no vision term
 
-        zeta = line_of_sight(camera, p, p_d)  # the law's zeta (Property 1), computed once
-        f_ref = self._force_reference(F_e, zeta)
-        direction = self.scenario.force.direction
-        F_d = desired_force(F_e, zeta, f_ref, None if direction is None else np.array(direction))
-
-        out = LAWS[self.law_name](terms, Measurements(q, dq, p, F_e, tau_e),
-                                  References(p_d, F_d, self.q_d), self.gains, camera,
-                                  zeta=zeta)
-        tau, _ = self.guard(out.tau)
-        plant.step(tau)
-        self.last = out
+        # The law with its references and the guard, in one compiled call: zeta (Property
+        # 1), f_d shaped for a gentle touch, F_d (Remark 2), tau_c (8), the torque guard;
+        # it writes the tick's record into the log row.
+        guard, log = self.guard, self.log
+        row = log.next_row() if log is not None else self._row
+        refused = kn.controller_step(
+            terms.J, terms.M, terms.C, terms.dJ, terms.g, terms.x, q, dq, p, F_e, tau_e, p_d,
+            self.q_d, self.gains.packed, camera.packed, PROJECTS_FORCE[self.law_name],
+            self._fparams, self._fstate, guard.last, guard.limits, guard.max_delta,
+            self._law_out, row, self._cols)
+        if refused:
+            guard.rejected += 1
+        plant.step(row[_TAU])
+        row[_T] = t
+        row[_P_MEAS] = p_meas if p_meas is not None else np.nan
+        row[_P_TRUE] = p_true
+        row[_CONTACT] = plant.in_contact()
         self.steps += 1
-        log, tau_h = self.log, None
-        if log is not None:  # one row, field by field (columns: LOG_COLUMNS)
-            tau_h = tau_e + terms.J.T.dot(F_e)  # interaction torque
-            r = log.next_row()
-            r[_T] = t
-            r[_Q] = q
-            r[_DQ] = dq
-            r[_P_MEAS] = p_meas if p_meas is not None else np.nan
-            r[_P_TRUE] = p_true
-            r[_P_D] = p_d
-            r[_F_E] = F_e
-            r[_F_D] = F_d
-            r[_TAU_E] = tau_e
-            r[_TAU_CMD] = out.tau
-            r[_TAU] = tau
-            r[_ZETA] = zeta
-            r[_V] = out.V
-            r[_F_D_REF] = f_ref
-            r[_TAU_H] = tau_h
-            r[_CONTACT] = plant.in_contact()
-        self._tick_state = (t, q, p_meas, p_true, p_d, F_e, F_d, tau_e, tau, tau_h, terms, frame)
+        self._tick_state = (row, terms, frame, p_meas)
+
+    @property
+    def last(self) -> LawOutput | None:
+        """The law's output at the last tick (a copy)."""
+        if self._tick_state is None:
+            return None
+        return LawOutput(self._law_out.copy(), self._tick_state[1], self.camera)
 
     def snapshot(self) -> Snapshot | None:
         """A summary of the last tick (built on demand, so the 1 kHz tick stays lean)."""
-        if self.last is None:
+        if self._tick_state is None:
             return None
-        t, q, p_meas, p_true, p_d, F_e, F_d, tau_e, tau, tau_h, terms, frame = self._tick_state
+        row, terms, frame, p_meas = self._tick_state
         return Snapshot(
-            t=t, q=q, p_meas=None if p_meas is None else p_meas.copy(), p_true=p_true,
-            p_d=np.array(p_d, float), F_e=F_e, F_d=F_d,
-            tau_h=tau_e + terms.J.T @ F_e if tau_h is None else tau_h,
-            tau=tau, zeta=self.last.zeta, V=self.last.V, x=terms.x, in_contact=self._contact,
+            t=float(row[_T]), q=row[_Q].copy(), p_meas=None if p_meas is None else p_meas.copy(),
+            p_true=row[_P_TRUE].copy(), p_d=row[_P_D].copy(), F_e=row[_F_E].copy(),
+            F_d=row[_F_D].copy(), tau_h=row[_TAU_H].copy(), tau=row[_TAU].copy(),
+            zeta=row[_ZETA].copy(), V=float(row[_V]), x=terms.x,
+            in_contact=bool(self._fstate[kn.S_CONTACT]),
             frame_index=-1 if frame is None else frame.index, law=self.law_name,
             gains=self.gains, f_d=self.f_d, refused_commands=self.guard.rejected)
 
@@ -295,7 +280,7 @@ class Loop:
         """Everything needed to recompute tau_cmd from the log."""
         cam, sc = self.camera, self.scenario
         return dict(
-            K=cam.K.tolist(), cRb=cam.cRb.tolist(), ctb=cam.ctb.tolist(),
+            K=cam.kn.tolist(), cRb=cam.cRb.tolist(), ctb=cam.ctb.tolist(),
             width=cam.width, height=cam.height, gains=self.gains.as_dict(),
             q_d=self.q_d.tolist(), law=self.law_name, f_d=self.f_d, dt=self.dt,
             urdf=str(self.robot.urdf), tool_parent_frame=TOOL_PARENT_FRAME,

@@ -33,21 +33,36 @@ class DynamicsTerms:
     """Model terms at (q, dq); J is the tool tip's translational Jacobian in the world frame.
 
     A plain class with __slots__ (built at 1 kHz: a frozen dataclass costs ~3x more). Treat
-    it as immutable; every array is its own copy, not a view into Pinocchio's data.
+    it as immutable; every array is its own copy, not a view into Pinocchio's data. The law
+    needs no M^-1 (it solves with M); `Minv` and `dJdq` are computed on first use.
     """
 
-    __slots__ = ("M", "Minv", "C", "g", "J", "dJ", "dJdq", "x")
+    __slots__ = ("M", "C", "g", "J", "dJ", "x", "dq", "_Minv")
 
-    def __init__(self, M: np.ndarray, Minv: np.ndarray, C: np.ndarray, g: np.ndarray,
-                 J: np.ndarray, dJ: np.ndarray, dJdq: np.ndarray, x: np.ndarray) -> None:
+    def __init__(self, M: np.ndarray, C: np.ndarray, g: np.ndarray, J: np.ndarray,
+                 dJ: np.ndarray, x: np.ndarray, dq: np.ndarray) -> None:
         self.M = M  # (7,7) [kg m^2] joint-space inertia
-        self.Minv = Minv  # (7,7) its inverse (Pinocchio's ABA-based computeMinverse)
         self.C = C  # (7,7) Coriolis/centripetal matrix, C dq = Coriolis torque
         self.g = g  # (7,)  [Nm] gravity torque
         self.J = J  # (3,7) [m/rad] tool-tip translational Jacobian
         self.dJ = dJ  # (3,7) [m/(rad s)] time derivative of J along dq
-        self.dJdq = dJdq  # (3,) [m/s^2] Jdot dq at the tool tip (classical acceleration)
         self.x = x  # (3,) [m] tool-tip position in the world frame {B}
+        self.dq = dq  # (7,) [rad/s] the velocity the terms are taken at
+        self._Minv: np.ndarray | None = None
+
+    @property
+    def Minv(self) -> np.ndarray:
+        """(7,7) M^-1 (symmetric)."""
+        if self._Minv is None:
+            Minv = np.linalg.inv(self.M)
+            self._Minv = 0.5 * (Minv + Minv.T)
+        return self._Minv
+
+    @property
+    def dJdq(self) -> np.ndarray:
+        """(3,) [m/s^2] Jdot dq at the tool tip: its classical acceleration at ddq = 0 (J is
+        the LOCAL_WORLD_ALIGNED Jacobian and dJ its exact time derivative)."""
+        return self.dJ.dot(self.dq)
 
     def __repr__(self) -> str:
         return f"DynamicsTerms(x={self.x!r})"
@@ -92,14 +107,13 @@ class PandaModel:
 
     # -- the terms the control law needs, at one (q, dq) --------------------------------
     def terms(self, q: np.ndarray, dq: np.ndarray) -> DynamicsTerms:
-        """M, M^-1, C, g, J, Jdot, Jdot dq and x at (q, dq), from seven Pinocchio calls.
+        """M, C, g, J, Jdot and x at (q, dq), from six Pinocchio calls.
 
         Pinocchio's Python bindings return these matrices by value (fresh arrays; checked in
         tests/test_control.py), so they are not copied again.
         """
         m, d, f = self.model, self.data, self.tool_frame_id
         M = pin.crba(m, d, q)  # Pinocchio 4 returns it symmetric (tested vs MuJoCo)
-        Minv = pin.computeMinverse(m, d, q)  # full, symmetric (tested)
         g = pin.computeGeneralizedGravity(m, d, q)
         # Last of the dynamics calls: its forward pass leaves in d the kinematics at (q, dq)
         # and the joint Jacobians and their time variation, with the very formulas of
@@ -110,11 +124,7 @@ class PandaModel:
         x = pin.updateFramePlacement(m, d, f).translation.copy()  # a view into d: copied
         J = pin.getFrameJacobian(m, d, f, LWA)[:3]
         dJ = pin.getFrameJacobianTimeVariation(m, d, f, LWA)[:3]
-        # The classical acceleration of Q at ddq = 0 is d/dt(J dq) = Jdot dq: J is the
-        # LOCAL_WORLD_ALIGNED Jacobian and dJ its exact time derivative (so no second
-        # forwardKinematics pass for getFrameClassicalAcceleration; equal to ~1e-15).
-        dJdq = dJ.dot(dq)
-        return DynamicsTerms(M, Minv, C, g, J, dJ, dJdq, x)
+        return DynamicsTerms(M, C, g, J, dJ, x, dq)
 
     # -- kinematics ------------------------------------------------------------------------
     def tool_position(self, q: np.ndarray) -> np.ndarray:

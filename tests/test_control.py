@@ -163,7 +163,7 @@ def test_terms_equal_the_separate_pinocchio_passes(robot):
         t = robot.terms(q, dq)
         d = m.createData()
         np.testing.assert_array_equal(t.M, pin.crba(m, d, q))
-        np.testing.assert_array_equal(t.Minv, pin.computeMinverse(m, d, q))
+        np.testing.assert_allclose(t.Minv, pin.computeMinverse(m, d, q), rtol=1e-9, atol=1e-9)
         np.testing.assert_array_equal(t.C, pin.computeCoriolisMatrix(m, d, q, dq))
         np.testing.assert_array_equal(t.g, pin.computeGeneralizedGravity(m, d, q))
         pin.computeJointJacobiansTimeVariation(m, d, q, dq)
@@ -256,3 +256,98 @@ def test_torque_guard_limits_rate_and_nan():
 def test_bad_gains_are_named(kwargs, message):
     with pytest.raises(ConfigError, match=message):
         Gains.make(**kwargs)
+
+
+def test_inputs_of_the_wrong_shape_are_refused(robot):
+    """The compiled law reads exactly 7, 3 or 2 entries: other shapes are refused by name."""
+    rng = np.random.default_rng(11)
+    terms, meas, ref = random_case(robot, rng)
+    with pytest.raises(ValueError, match=r"q: expected shape \(7,\), got \(6,\)"):
+        Measurements(q=meas.q[:6], dq=meas.dq, p=meas.p, F_e=meas.F_e, tau_e=meas.tau_e)
+    with pytest.raises(ValueError, match=r"p_d: expected shape \(2,\), got \(3,\)"):
+        References(p_d=np.zeros(3), F_d=ref.F_d, q_d=ref.q_d)
+    with pytest.raises(ValueError, match="zeta: expected shape"):
+        hvfc(terms, meas, ref, Gains.make(), CAMERA, zeta=np.ones(2))
+    with pytest.raises(ValueError, match="tau_cmd: expected shape"):
+        TorqueGuard(TORQUE_LIMITS, TORQUE_RATE_LIMIT, 0.001, np.zeros(7))(np.zeros(8))
+    # lists are taken as arrays
+    m = Measurements(q=meas.q.tolist(), dq=list(meas.dq), p=[1, 2], F_e=[0, 0, 1],
+                     tau_e=[0] * 7)
+    assert m.p.dtype == np.float64 and m.tau_e.shape == (7,)
+
+
+def _step_inputs(loop_f_d=8.0):
+    from hvfc_viewer import kernels
+
+    fparams = np.full(kernels.F_SIZE, np.nan)
+    fparams[:kernels.F_DIR] = (loop_f_d, 1.0, 0.03, 20.0, 0.001, 0.05, 1.0)
+    cols = np.arange(0, kernels.R_SIZE * 7, 7, dtype=np.int64)  # each field 7 wide
+    return fparams, cols
+
+
+def test_the_loops_fused_step_is_the_public_functions_composed(robot):
+    """kernels.controller_step (the loop's one call) = line_of_sight, desired_force, the
+    law and the guard called one after the other."""
+    from hvfc_viewer import kernels
+    from hvfc_viewer.control import line_of_sight
+
+    rng = np.random.default_rng(12)
+    gains = Gains.make(K_v=[9.0, 10.0, 11.0])
+    fparams, cols = _step_inputs()
+    for project, law in ((True, hvfc), (False, pvfc)):
+        for _ in range(10):
+            terms, meas, ref = random_case(robot, rng)
+            guard = TorqueGuard(TORQUE_LIMITS, TORQUE_RATE_LIMIT, 0.001, rng.normal(0, 5, 7))
+            last = guard.last.copy()
+            # in contact, the reference already at f_d: F_d = f_d along F_e (Remark 2)
+            fstate = np.array([1.0, 0.0, 8.0])
+            row, out = np.full(kernels.R_SIZE * 7, np.nan), np.empty(kernels.O_SIZE)
+            F_e = meas.F_e * (2.0 / np.linalg.norm(meas.F_e))  # above the 1 N threshold
+            meas = Measurements(meas.q, meas.dq, meas.p, F_e, meas.tau_e)
+            refused = kernels.controller_step(
+                terms.J, terms.M, terms.C, terms.dJ, terms.g, terms.x, meas.q, meas.dq, meas.p,
+                meas.F_e, meas.tau_e, ref.p_d, ref.q_d, gains.packed, CAMERA.packed, project,
+                fparams, fstate, last, guard.limits, guard.max_delta, out, row, cols)
+            zeta = line_of_sight(CAMERA, meas.p, ref.p_d)
+            F_d = desired_force(meas.F_e, zeta, 8.0)
+            expected = law(terms, meas, References(ref.p_d, F_d, ref.q_d), gains, CAMERA)
+            tau, held = guard(expected.tau)
+            assert refused is held is False
+            field = {name: row[cols[i]:cols[i] + 7] for i, name in enumerate(
+                ("q", "dq", "p_d", "F_e", "F_d", "tau_e", "tau_cmd", "tau", "zeta", "V",
+                 "f_d_ref", "tau_h"))}
+            np.testing.assert_allclose(field["zeta"][:3], zeta, rtol=0, atol=1e-15)
+            np.testing.assert_allclose(field["F_d"][:3], F_d, rtol=0, atol=1e-12)
+            np.testing.assert_allclose(out, expected.values, rtol=0, atol=1e-9)
+            np.testing.assert_allclose(field["tau_cmd"], expected.tau, rtol=0, atol=1e-9)
+            np.testing.assert_allclose(field["tau"], tau, rtol=0, atol=1e-9)
+            np.testing.assert_allclose(last, tau, rtol=0, atol=1e-9)
+            np.testing.assert_allclose(field["tau_h"], meas.tau_e + terms.J.T @ meas.F_e,
+                                       rtol=0, atol=1e-12)
+            assert field["V"][0] == pytest.approx(expected.V, abs=1e-12)
+            assert field["f_d_ref"][0] == 8.0
+            np.testing.assert_array_equal(field["q"], meas.q)
+            np.testing.assert_array_equal(field["p_d"][:2], ref.p_d)
+
+
+def test_force_reference_approach_bound_ramp_and_release():
+    """Before contact f_d is capped at zeta^T K_v zeta v_approach / k_f; after contact it
+    rises at `ramp` N/s to f_d; 50 ms without contact returns to the approach."""
+    from hvfc_viewer import kernels
+
+    gains = Gains.make(K_v=[10.0, 20.0, 30.0], k_f=2.0)
+    fparams, _ = _step_inputs(loop_f_d=8.0)
+    zeta = np.array([0.0, 0.6, -0.8])
+    bound = (20.0 * 0.36 + 30.0 * 0.64) * 0.03 / 2.0  # 0.396 N
+    state = np.zeros(kernels.S_SIZE)
+    f = kernels.force_reference(fparams, state, np.zeros(3), zeta, gains.packed)
+    assert f == pytest.approx(bound) and state[kernels.S_CONTACT] == 0.0
+    touching = np.array([0.0, 0.0, -1.5])
+    refs = [kernels.force_reference(fparams, state, touching, zeta, gains.packed)
+            for _ in range(500)]
+    np.testing.assert_allclose(np.diff(refs[:100]), 20.0 * 0.001, rtol=1e-9)  # 20 N/s
+    assert refs[-1] == 8.0 and max(refs) == 8.0
+    free = [kernels.force_reference(fparams, state, np.zeros(3), zeta, gains.packed)
+            for _ in range(60)]
+    assert free[48] == 8.0  # still in contact after 49 ms without
+    assert free[-1] == pytest.approx(bound) and state[kernels.S_CONTACT] == 0.0
