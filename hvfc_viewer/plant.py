@@ -41,6 +41,7 @@ from .scene import ConfigError, SceneConfig
 
 CAMERA = "eth_camera"
 SURFACE = "surface"
+FLOOR = "floor"
 HAND = "panda_hand"
 MARKER = "marker"
 TOOL_SITE = "tool_tip"
@@ -280,6 +281,12 @@ def build_model(scene: SceneConfig | None = None, mesh_fraction: float = 0.10,
     triangles, render_model = 0, model
     if visuals:
         triangles = _add_visuals(world, mesh_fraction)
+        # MuJoCo draws a plane as a fine grid of quads; the same floor drawn as a thin box
+        # gives the same image ~25 % faster on llvmpipe (the render model never steps).
+        floor = world.geom(FLOOR)
+        half = floor.size[:2].tolist()
+        floor.type, floor.size, floor.pos = mujoco.mjtGeom.mjGEOM_BOX, half + [0.001], \
+            [0.0, 0.0, -0.001]
         render_model = _quietly(world.compile)
     return model, render_model, ModelInfo(hand_mass=hand_mass, contact_effective_mass=m_eff,
                                           solref=solref, mesh_triangles=triangles)
@@ -291,7 +298,7 @@ class _SensorViews:
     access costs ~0.2 us)."""
 
     __slots__ = ("data", "ctrl", "sensordata", "ft_xmat", "force_adr", "acc_adr", "hand_mass",
-                 "geom_body", "nv")
+                 "geom_body", "nv", "qfrc_constraint", "point_contacts")
 
     def __init__(self, plant: Plant) -> None:
         m, d = plant.model, plant.data
@@ -303,6 +310,11 @@ class _SensorViews:
         self.hand_mass = plant.info.hand_mass
         self.geom_body = m.geom_bodyid.tolist()
         self.nv = m.nv
+        self.qfrc_constraint = d.qfrc_constraint
+        # No contact has torsional or rolling friction rows (condim <= 3): each contact's
+        # rows are its force, so J^T of all contact rows is the contacts' joint torque.
+        self.point_contacts = bool(m.geom_condim.max(initial=1) <= 3
+                                   and m.pair_dim.max(initial=1) <= 3)
         if m.opt.cone != _ELLIPTIC or mujoco.mj_isSparse(m):
             raise ValueError("plant: tau_e is read off the constraint rows, which needs "
                              "MuJoCo's elliptic friction cone and a dense constraint Jacobian "
@@ -478,11 +490,18 @@ class Plant:
 
     def external_torque(self) -> np.ndarray:
         """tau_e [Nm]: joint torques of the contacts on the robot plus the disturbance."""
-        m, d = self.model, self.data
-        if d.ncon:
-            tau = self._contact_torque()
-        else:
+        m, d, v = self.model, self.data, self._v
+        if not d.ncon:
             tau = np.zeros(m.nv)
+        elif v.point_contacts and not (d.ne or d.nf or d.nl):
+            # Every constraint row is a contact's (no equality, friction-loss or joint-limit
+            # row is active), every contact touches the robot (the world's geoms are all on
+            # the world body, which does not collide with itself) and every row is a force
+            # row: the constraint torque J^T f is the contacts' (equal to _contact_torque to
+            # ~1e-15, tests/test_rig.py).
+            tau = v.qfrc_constraint.copy()
+        else:
+            tau = self._contact_torque()
         if self._disturbance is not None:
             bid = self._disturbance[0]
             xfrc = d.xfrc_applied[bid]

@@ -44,15 +44,48 @@ def red_mask(image_rgb: np.ndarray) -> np.ndarray:
     return cv2.inRange(hsv, RED_LOW_1, RED_HIGH_1) | cv2.inRange(hsv, RED_LOW_2, RED_HIGH_2)
 
 
+SEARCH_WINDOW_PX = 40  # half-size of the window around the last detection
+
+
 def detect_marker(image_rgb: np.ndarray, min_area: float = MIN_AREA_PX,
-                  min_circularity: float = MIN_CIRCULARITY) -> Detection:
-    """The red ball's centre in an RGB image (H, W, 3) uint8, by colour and shape."""
+                  min_circularity: float = MIN_CIRCULARITY, near=None,
+                  window: int = SEARCH_WINDOW_PX) -> Detection:
+    """The red ball's centre in an RGB image (H, W, 3) uint8, by colour and shape.
+
+    `near` (u, v), e.g. the last detection: look first in the (2 window + 1)^2 px around it,
+    as a tracker does; if no marker lies wholly inside that window (none found, or its blob
+    touches the window's edge), search the whole image. The two give the same centroid for
+    a marker inside the window (tests/test_vision.py).
+    """
     if image_rgb.ndim != 3 or image_rgb.shape[2] != 3 or image_rgb.dtype != np.uint8:
         raise ValueError(f"expected an (H, W, 3) uint8 RGB image, got {image_rgb.shape} "
                          f"{image_rgb.dtype}")
+    if near is not None:
+        u, v = float(near[0]), float(near[1])
+        H, W = image_rgb.shape[:2]
+        if math.isfinite(u) and math.isfinite(v):
+            x0, y0 = max(0, int(round(u)) - window), max(0, int(round(v)) - window)
+            x1, y1 = min(W, int(round(u)) + window + 1), min(H, int(round(v)) + window + 1)
+            if x1 - x0 > 2 and y1 - y0 > 2:
+                det, box = _best_blob(image_rgb[y0:y1, x0:x1], min_area, min_circularity)
+                if det.found:
+                    bx, by, bw, bh = box  # inside the window unless it touches an inner edge
+                    inside = ((bx > 0 or x0 == 0) and (by > 0 or y0 == 0)
+                              and (bx + bw < x1 - x0 or x1 == W)
+                              and (by + bh < y1 - y0 or y1 == H))
+                    if inside:
+                        return Detection(True, det.pixel + (x0, y0), det.area_px,
+                                         det.circularity)
+    return _best_blob(image_rgb, min_area, min_circularity)[0]
+
+
+def _best_blob(image_rgb: np.ndarray, min_area: float, min_circularity: float
+               ) -> tuple[Detection, tuple[int, int, int, int] | None]:
+    """The largest round red blob (its detection, its bounding box x, y, w, h)."""
     mask = red_mask(image_rgb)
     contours, _ = cv2.findContours(mask, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
     best: Detection = NOT_FOUND
+    box = None
     for c in contours:
         x, y, w, h = cv2.boundingRect(c)
         blob = np.zeros((h, w), np.uint8)
@@ -67,7 +100,8 @@ def detect_marker(image_rgb: np.ndarray, min_area: float = MIN_AREA_PX,
             continue
         centre = np.array([x + mom["m10"] / area, y + mom["m01"] / area])
         best = Detection(True, centre, float(area), float(circularity))
-    return best
+        box = (x, y, w, h)
+    return best, box
 
 
 @dataclass(frozen=True)

@@ -251,5 +251,24 @@ def test_external_torque_equals_the_contact_forces_applied_at_their_points(robot
             expected = np.zeros(7)
             for bid, f, point in plant.contact_forces():
                 mujoco.mj_applyFT(m, d, f, np.zeros(3), point, bid, expected)
+            assert d.ne == d.nf == d.nl == 0  # the qfrc_constraint route applies here
             np.testing.assert_allclose(plant.external_torque(), expected, rtol=0, atol=1e-12)
+            # the per-contact route (taken when other constraint rows are active) agrees
+            np.testing.assert_allclose(plant._contact_torque(), expected, rtol=0, atol=1e-12)
         assert np.linalg.norm(expected) > 1.0
+
+
+def test_external_torque_excludes_joint_limit_forces(robot):
+    """In contact at a joint limit the constraint torque holds the limit's force too: tau_e
+    must not (the per-contact route is taken then)."""
+    with Plant(SceneConfig(), visuals=False) as plant:
+        m, d = plant.model, plant.data
+        press(plant, robot, 8.0, 1.0)
+        assert plant.in_contact()
+        q1 = float(d.qpos[0])
+        m.jnt_range[0] = (q1 - 1.0, q1 - 0.01)  # joint 1 now 0.01 rad past its upper limit
+        press(plant, robot, 8.0, 0.01)
+        assert d.ncon >= 1 and d.nl >= 1
+        limit_torque = d.qfrc_constraint - plant._contact_torque()
+        assert abs(limit_torque[0]) > 1.0 and np.allclose(limit_torque[1:], 0.0, atol=1e-9)
+        np.testing.assert_array_equal(plant.external_torque(), plant._contact_torque())

@@ -58,3 +58,36 @@ def test_detector_ignores_red_blobs_that_are_not_round():
     det = detect_marker(img)
     assert det.found
     np.testing.assert_allclose(det.pixel, [80.3, 70.6], atol=0.15)
+
+
+def _disc_image(centre, r=6.0, shape=(240, 320)):
+    img = np.full((*shape, 3), 90, np.uint8)
+    yy, xx = np.mgrid[: shape[0], : shape[1]]
+    img[(xx - centre[0]) ** 2 + (yy - centre[1]) ** 2 <= r * r] = (230, 10, 10)
+    return img
+
+
+@pytest.mark.parametrize("centre", [(150.3, 100.6), (3.5, 4.2), (316.0, 236.5)])
+def test_windowed_search_finds_what_the_full_search_finds(centre):
+    """Around the last detection (also at the image's corners) the window gives the full
+    search's centroid exactly."""
+    img = _disc_image(centre)
+    full = detect_marker(img)
+    assert full.found
+    for offset in ((0, 0), (25, -30), (-39, 12)):
+        near = np.array(centre) + offset
+        det = detect_marker(img, near=near)
+        assert det.found and det.area_px == full.area_px
+        np.testing.assert_array_equal(det.pixel, full.pixel)
+
+
+def test_windowed_search_falls_back_to_the_whole_image():
+    img = _disc_image((150.3, 100.6))
+    full = detect_marker(img)
+    # the marker is far from the window: found by the full search
+    np.testing.assert_array_equal(detect_marker(img, near=(20.0, 200.0)).pixel, full.pixel)
+    # the window's edge cuts the marker: its partial blob is not taken
+    np.testing.assert_array_equal(detect_marker(img, near=(150.3 + 43, 100.6)).pixel, full.pixel)
+    # a window centre that is no pixel (NaN) is ignored
+    np.testing.assert_array_equal(detect_marker(img, near=(np.nan, 1.0)).pixel, full.pixel)
+    assert detect_marker(np.full((240, 320, 3), 90, np.uint8), near=(150, 100)).found is False
