@@ -16,7 +16,7 @@ def _run(args: argparse.Namespace) -> int:
 
     scenario = load_scenario(args.scenario)
     metrics = run(scenario, vision=args.vision, law=args.law, duration=args.duration,
-                  out=args.out)
+                  out=args.out, readout=args.readout)
     print(json.dumps(metrics))
     return 0
 
@@ -37,6 +37,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="override the scenario's controller.law")
     r.add_argument("--vision", choices=("render", "project"), default="render",
                    help="render: OpenCV on the rendered image; project: exact projection")
+    r.add_argument("--readout", choices=("window", "full"), default="window",
+                   help="rendered vision: render only the window around the last detection "
+                        "(the full frame when the marker is not in it), or every full frame")
     r.add_argument("--duration", type=float, default=None, help="[s] simulated")
     r.add_argument("--out", default=None, help="folder for metrics.json, log.npz, log.csv")
     r.set_defaults(func=_run)

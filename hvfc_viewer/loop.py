@@ -24,9 +24,11 @@ from .control import LAWS, PROJECTS_FORCE, Gains, LawOutput, TorqueGuard
 from .plant import Plant
 from .robot import TOOL_OFFSET, TOOL_PARENT_FRAME, TORQUE_LIMITS, TORQUE_RATE_LIMIT, PandaModel
 from .scenario import Scenario
-from .vision import CameraStream, Detection, detect_marker
+from .vision import CameraStream, Detection, detect_in_window, detect_marker, search_window
 
 VISION_MODES = ("render", "project")
+READOUTS = ("full", "window")  # rendered vision: the whole frame, or a window around the
+WINDOW_PX = 81  # last detection (readout.py), this wide and high
 Command = Callable[["Loop"], None]
 CONTACT_RELEASE = 0.05  # [s] without contact before the force reference returns to the approach
 DIRECTION_BLEND = 1.0  # [N] below it F_d's direction blends from the measured force into zeta
@@ -120,9 +122,12 @@ class Loop:
     """The tick, the references, and the command/snapshot pair."""
 
     def __init__(self, scenario: Scenario, vision: str = "render", law: str | None = None,
-                 plant: Plant | None = None, log: bool = True) -> None:
+                 plant: Plant | None = None, log: bool = True, readout: str = "full") -> None:
         if vision not in VISION_MODES:
             raise ValueError(f"vision: expected one of {VISION_MODES}, got {vision!r}")
+        if readout not in READOUTS:
+            raise ValueError(f"readout: expected one of {READOUTS}, got {readout!r}")
+        self.readout = readout
         law = law or scenario.law
         if law not in LAWS:
             raise ValueError(f"law: expected one of {tuple(LAWS)}, got {law!r}")
@@ -203,6 +208,22 @@ class Loop:
         elif self.scenario.disturbances:
             self.plant.set_disturbance(None)
 
+    def _detect_rendered(self) -> Detection:
+        """The marker in the rendered camera image. With the window readout, only the window
+        around the last detection is rendered; the full frame only when the marker is not
+        wholly inside it. Either way the search starts around the last detection."""
+        W, H = self.camera.width, self.camera.height
+        near = self._p_last
+        if self.readout == "window" and near is not None:
+            window = search_window(near, W, H, WINDOW_PX)
+            if window is not None:
+                x0, y0, size = window
+                det = detect_in_window(self.plant.render_window(x0, y0, size), x0, y0, W, H)
+                if det is not None:
+                    return det
+                near = None  # not in the window: search the whole frame
+        return detect_marker(self.plant.render(), near=near)
+
     # -- the tick ------------------------------------------------------------------------
     def tick(self) -> None:
         if self._commands:
@@ -219,7 +240,7 @@ class Loop:
 
         if self.stream.due(t):
             if self.vision == "render":
-                det = detect_marker(plant.render(), near=self._p_last)  # track the marker
+                det = self._detect_rendered()
             else:
                 det = Detection(True, p_true.copy())
             self.stream.submit(t, det)
@@ -280,11 +301,11 @@ class Loop:
         """Everything needed to recompute tau_cmd from the log."""
         cam, sc = self.camera, self.scenario
         return dict(
-            K=cam.kn.tolist(), cRb=cam.cRb.tolist(), ctb=cam.ctb.tolist(),
+            K=cam.K.tolist(), cRb=cam.cRb.tolist(), ctb=cam.ctb.tolist(),
             width=cam.width, height=cam.height, gains=self.gains.as_dict(),
             q_d=self.q_d.tolist(), law=self.law_name, f_d=self.f_d, dt=self.dt,
             urdf=str(self.robot.urdf), tool_parent_frame=TOOL_PARENT_FRAME,
-            tool_offset=TOOL_OFFSET.tolist(), vision=self.vision,
+            tool_offset=TOOL_OFFSET.tolist(), vision=self.vision, readout=self.readout,
             fps=sc.scene.camera.fps, latency_frames=sc.scene.camera.latency_frames,
             force_direction=sc.force.direction,
             surface_point=list(sc.scene.surface.point),

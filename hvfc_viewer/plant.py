@@ -350,6 +350,7 @@ class Plant:
         self._renderer: mujoco.Renderer | None = None
         self.last_image: np.ndarray | None = None
         self._seg_renderer: mujoco.Renderer | None = None
+        self._window_renderer = None  # readout.WindowRenderer, made on first use
         self._scene_option = mujoco.MjvOption()
         for g in range(6):
             self._scene_option.geomgroup[g] = g in (GROUP_WORLD, GROUP_MARKER, GROUP_VISUAL)
@@ -568,6 +569,22 @@ class Plant:
         self.last_image = self._renderer.render()  # kept for displays: the frame vision saw
         return self.last_image
 
+    def render_window(self, x0: int, y0: int, size: int) -> np.ndarray:
+        """The camera image's `size` x `size` window whose top-left pixel is (x0, y0), at
+        the current joint positions: `render()[y0:y0 + size, x0:x0 + size]`, rendered on
+        its own (a region-of-interest readout, `readout.py`); `last_image` is unchanged."""
+        from .readout import WindowRenderer
+
+        w = self._window_renderer
+        if w is None or w.size != size:
+            if w is not None:
+                w.close()
+            cam = self.scene.camera
+            w = self._window_renderer = WindowRenderer(self.render_model, self._camera,
+                                                       cam.width, cam.height, size,
+                                                       self._scene_option)
+        return w.render(self._render_state(), int(x0), int(y0))
+
     def marker_visible_fraction(self) -> float:
         """Share of the marker's projected disc that the camera sees (segmentation render).
 
@@ -591,6 +608,9 @@ class Plant:
             if r is not None:
                 r.close()
         self._renderer = self._seg_renderer = None
+        if self._window_renderer is not None:
+            self._window_renderer.close()
+            self._window_renderer = None
 
     def __enter__(self) -> Plant:
         return self

@@ -8,7 +8,7 @@ import time
 
 import numpy as np
 
-from .loop import Loop
+from .loop import WINDOW_PX, Loop
 from .scenario import Scenario
 
 FINAL_WINDOW = 0.5  # [s] the "final" errors are means over the run's last half second
@@ -51,21 +51,29 @@ def compute_metrics(loop: Loop, wall_s: float) -> dict:
         "steps": int(loop.steps),
         "law": loop.law_name,
         "vision": loop.vision,
+        "readout": loop.readout,
     }
 
 
 def run(scenario: Scenario, vision: str = "render", law: str | None = None,
-        duration: float | None = None, out: str | pathlib.Path | None = None) -> dict:
-    """Run `scenario` headless; write metrics.json, log.npz, log.csv to `out` if given."""
+        duration: float | None = None, out: str | pathlib.Path | None = None,
+        readout: str = "window") -> dict:
+    """Run `scenario` headless; write metrics.json, log.npz, log.csv to `out` if given.
+
+    `readout` (rendered vision): "window" renders only the window around the last
+    detection (the full frame when the marker is not in it), "full" every full frame.
+    """
     if duration is not None:
         import dataclasses
 
         scenario = dataclasses.replace(scenario, duration=float(duration))
-    loop = Loop(scenario, vision=vision, law=law)
+    loop = Loop(scenario, vision=vision, law=law, readout=readout)
     steps = int(round(scenario.duration / loop.dt))
     try:
-        if vision == "render":  # set-up, like building the model: the renderer's GL context
+        if vision == "render":  # set-up, like building the model: the renderers' GL contexts
             loop.plant.render()  # and the scene's upload (~0.2 s), made by the first frame
+            if readout == "window":
+                loop.plant.render_window(0, 0, WINDOW_PX)
         tick = loop.tick
         t0 = time.perf_counter()
         for _ in range(steps):

@@ -52,31 +52,55 @@ def detect_marker(image_rgb: np.ndarray, min_area: float = MIN_AREA_PX,
                   window: int = SEARCH_WINDOW_PX) -> Detection:
     """The red ball's centre in an RGB image (H, W, 3) uint8, by colour and shape.
 
-    `near` (u, v), e.g. the last detection: look first in the (2 window + 1)^2 px around it,
-    as a tracker does; if no marker lies wholly inside that window (none found, or its blob
-    touches the window's edge), search the whole image. The two give the same centroid for
-    a marker inside the window (tests/test_vision.py).
+    `near` (u, v), e.g. the last detection: look first in the (2 window + 1)^2 px around it
+    (moved inside the image at its edges), as a tracker does; if no marker lies wholly
+    inside that window (none found, or its blob touches the window's edge), search the
+    whole image. The two give the same centroid for a marker inside the window
+    (tests/test_vision.py).
     """
     if image_rgb.ndim != 3 or image_rgb.shape[2] != 3 or image_rgb.dtype != np.uint8:
         raise ValueError(f"expected an (H, W, 3) uint8 RGB image, got {image_rgb.shape} "
                          f"{image_rgb.dtype}")
     if near is not None:
-        u, v = float(near[0]), float(near[1])
         H, W = image_rgb.shape[:2]
-        if math.isfinite(u) and math.isfinite(v):
-            x0, y0 = max(0, int(round(u)) - window), max(0, int(round(v)) - window)
-            x1, y1 = min(W, int(round(u)) + window + 1), min(H, int(round(v)) + window + 1)
-            if x1 - x0 > 2 and y1 - y0 > 2:
-                det, box = _best_blob(image_rgb[y0:y1, x0:x1], min_area, min_circularity)
-                if det.found:
-                    bx, by, bw, bh = box  # inside the window unless it touches an inner edge
-                    inside = ((bx > 0 or x0 == 0) and (by > 0 or y0 == 0)
-                              and (bx + bw < x1 - x0 or x1 == W)
-                              and (by + bh < y1 - y0 or y1 == H))
-                    if inside:
-                        return Detection(True, det.pixel + (x0, y0), det.area_px,
-                                         det.circularity)
+        window = search_window(near, W, H, 2 * window + 1)
+        if window is not None:
+            x0, y0, s = window
+            det = detect_in_window(image_rgb[y0:y0 + s, x0:x0 + s], x0, y0, W, H, min_area,
+                                   min_circularity)
+            if det is not None:
+                return det
     return _best_blob(image_rgb, min_area, min_circularity)[0]
+
+
+def search_window(near, width: int, height: int, size: int) -> tuple[int, int, int] | None:
+    """(x0, y0, size): the size x size window of a width x height image centred on the pixel
+    `near` (moved inside the image where it would cross an edge); None if `near` is no
+    pixel (NaN) or the window does not fit."""
+    u, v = float(near[0]), float(near[1])
+    if not (math.isfinite(u) and math.isfinite(v)) or size > min(width, height):
+        return None
+    x0 = min(max(int(round(u)) - size // 2, 0), width - size)
+    y0 = min(max(int(round(v)) - size // 2, 0), height - size)
+    return x0, y0, size
+
+
+def detect_in_window(window_rgb: np.ndarray, x0: int, y0: int, width: int, height: int,
+                     min_area: float = MIN_AREA_PX, min_circularity: float = MIN_CIRCULARITY
+                     ) -> Detection | None:
+    """The marker in a window of a width x height image whose top-left pixel is (x0, y0),
+    in the image's pixels; None unless a marker lies wholly inside the window (a blob that
+    touches an edge of the window, other than an edge of the image, may be cut)."""
+    det, box = _best_blob(window_rgb, min_area, min_circularity)
+    if not det.found:
+        return None
+    h, w = window_rgb.shape[:2]
+    bx, by, bw, bh = box
+    inside = ((bx > 0 or x0 == 0) and (by > 0 or y0 == 0) and (bx + bw < w or x0 + w == width)
+              and (by + bh < h or y0 + h == height))
+    if not inside:
+        return None
+    return Detection(True, det.pixel + (x0, y0), det.area_px, det.circularity)
 
 
 def _best_blob(image_rgb: np.ndarray, min_area: float, min_circularity: float

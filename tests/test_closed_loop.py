@@ -54,6 +54,37 @@ def test_regulation_with_rendered_vision(tmp_path):
     assert np.max(np.linalg.norm(log["p_meas"][final] - log["p_true"][final], axis=1)) < 1.0
 
 
+def test_window_readout_runs_as_the_full_frames_do(monkeypatch):
+    """Rendering only the window around the last detection changes nothing the controller
+    sees: the detections agree with the full frames' to 0.05 px, and the full frame is
+    rendered only until the marker was first seen (Case 1: a moving target)."""
+    from hvfc_viewer.loop import Loop
+
+    sc = load_scenario(ASSETS_DIR / "scenarios" / "case1_ellipse.toml")
+    logs, full_renders = {}, {}
+    for readout in ("full", "window"):
+        loop = Loop(sc, vision="render", readout=readout)
+        count = {"n": 0}
+        render = loop.plant.render
+
+        def counted(render=render, count=count):
+            count["n"] += 1
+            return render()
+
+        monkeypatch.setattr(loop.plant, "render", counted)
+        try:
+            for _ in range(3000):
+                loop.tick()
+            logs[readout], full_renders[readout] = loop.log.arrays(), count["n"]
+        finally:
+            loop.plant.close()
+    assert full_renders == {"full": 90, "window": 1}
+    a, b = logs["full"], logs["window"]
+    assert np.isfinite(b["p_meas"][40:]).all()
+    assert np.nanmax(np.abs(a["p_meas"] - b["p_meas"])) < 0.05
+    assert np.max(np.abs(a["p_true"] - b["p_true"])) < 0.05
+
+
 def test_case2_push_on_link5_is_absorbed_in_the_nullspace(tmp_path):
     sc = load_scenario(ASSETS_DIR / "scenarios" / "case2_push.toml")
     m = run(sc, vision="project", out=tmp_path)

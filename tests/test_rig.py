@@ -272,3 +272,30 @@ def test_external_torque_excludes_joint_limit_forces(robot):
         limit_torque = d.qfrc_constraint - plant._contact_torque()
         assert abs(limit_torque[0]) > 1.0 and np.allclose(limit_torque[1:], 0.0, atol=1e-9)
         np.testing.assert_array_equal(plant.external_torque(), plant._contact_torque())
+
+
+@pytest.mark.parametrize("corner", ["tip", "top-left", "bottom-right"])
+def test_window_readout_is_the_full_frames_window(plant, corner):
+    """render_window(x0, y0, s) = render()[y0:y0+s, x0:x0+s] up to llvmpipe's rounding
+    (one grey level, in under 1 % of the pixels: 0.4 % in the textured floor), and the
+    marker found in it is the full frame's."""
+    from hvfc_viewer.vision import detect_in_window
+
+    plant.reset()
+    full = plant.render().copy()
+    W, H, s = full.shape[1], full.shape[0], 81
+    det = detect_marker(full)
+    x0, y0 = {"tip": (int(det.pixel[0]) - 40, int(det.pixel[1]) - 40), "top-left": (0, 0),
+              "bottom-right": (W - s, H - s)}[corner]
+    window = plant.render_window(x0, y0, s)
+    crop = full[y0:y0 + s, x0:x0 + s].astype(int)
+    diff = np.abs(window.astype(int) - crop)
+    assert diff.max() <= 1 and np.count_nonzero(diff.max(axis=2)) <= 0.01 * s * s
+    np.testing.assert_array_equal(plant.last_image, full)  # the full frame is kept
+    if corner == "tip":
+        found = detect_in_window(window, x0, y0, W, H)
+        assert found is not None
+        np.testing.assert_allclose(found.pixel, det.pixel, atol=0.05)
+    for bad in ((-1, 0), (W - s + 1, 0), (0, H - s + 1)):
+        with pytest.raises(ValueError, match="leaves the 640x480 image"):
+            plant.render_window(*bad, s)
