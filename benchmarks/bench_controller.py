@@ -10,7 +10,8 @@ Times, on the default scenario's state 3 s into the run (the tool pressing on th
   (e') the step as the loop runs it: `robot.terms` and `kernels.controller_step` (zeta,
       the shaped f_d, F_d, the law, the guard and the log row, in one compiled call)
   (f) the headless real-time factor of `runner.run` on assets/scenarios/default.toml with
-      projected and with rendered vision (median of `--runs` runs).
+      projected vision, and with rendered vision read out as the window around the last
+      detection (`hvfc run`'s default) and as full frames (median of `--runs` runs).
 
 Each micro-figure is the median over `--reps` batches of `--batch` calls
 (`time.perf_counter` around each batch, divided by the batch size), after warm-up; the
@@ -90,9 +91,10 @@ def pressing_state(seconds: float = 3.0):
     return loop, q, dq, terms, meas, ref
 
 
-def real_time_factor(vision: str, seconds: float, runs: int) -> tuple[float, list[float]]:
+def real_time_factor(vision: str, seconds: float, runs: int,
+                     readout: str = "window") -> tuple[float, list[float]]:
     sc = dataclasses.replace(load_scenario(DEFAULT), duration=seconds)
-    rtfs = [run(sc, vision=vision)["real_time_factor"] for _ in range(runs)]
+    rtfs = [run(sc, vision=vision, readout=readout)["real_time_factor"] for _ in range(runs)]
     return statistics.median(rtfs), rtfs
 
 
@@ -158,11 +160,14 @@ def main() -> None:
     if args.no_rtf:
         return
     print(f"headless real-time factor, {args.seconds:g} s simulated, median of {args.runs} runs")
-    for vision, key in (("project", "rtf_project"), ("render", "rtf_render")):
-        med, rtfs = real_time_factor(vision, args.seconds, args.runs)
+    for vision, readout, key in (("project", "window", "rtf_project"),
+                                 ("render", "window", "rtf_render"),
+                                 ("render", "full", "rtf_render")):
+        med, rtfs = real_time_factor(vision, args.seconds, args.runs, readout)
         tick_us = 1e3 / med  # [us] wall per 1 ms tick
         runs = ", ".join(f"{x:.2f}" for x in rtfs)
-        print(f"  (f) --vision {vision:8s}          {med:7.2f} x  (>= {TARGETS[key]:g})   "
+        label = vision if vision == "project" else f"{vision} --readout {readout}"
+        print(f"  (f) --vision {label:24s} {med:6.2f} x  (>= {TARGETS[key]:g})  "
               f"{tick_us:6.1f} us/tick   runs: {runs}")
 
 

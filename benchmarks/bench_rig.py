@@ -16,9 +16,15 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
 
+from hvfc_viewer.loop import WINDOW_PX  # noqa: E402
 from hvfc_viewer.plant import Plant  # noqa: E402
 from hvfc_viewer.robot import PandaModel  # noqa: E402
-from hvfc_viewer.vision import CameraStream, detect_marker  # noqa: E402
+from hvfc_viewer.vision import (  # noqa: E402
+    CameraStream,
+    detect_in_window,
+    detect_marker,
+    search_window,
+)
 
 
 def median_us(fn, n: int) -> float:
@@ -53,7 +59,7 @@ def main() -> None:
           f"({plant.info.mesh_triangles} visual triangles)")
     q, dq = d.qpos.copy(), d.qvel.copy() + 0.1
     terms_us = median_us(lambda: robot.terms(q, dq), 5000)
-    print(f"pinocchio terms (M,C,g,J,Jdot dq) {terms_us:8.1f} us")
+    print(f"pinocchio terms (M,C,g,J,Jdot,x)  {terms_us:8.1f} us")
 
     def free_step():
         d.ctrl[:] = tau
@@ -86,6 +92,15 @@ def main() -> None:
     both = median_us(lambda: detect_marker(plant.render()), 60) / 1e3
     print(f"render + detection                {both:8.2f} ms   "
           f"(30 fps: {both * 30 / 10:.1f} % of one core)")
+    pixel = detect_marker(img).pixel
+    x0, y0, size = search_window(pixel, img.shape[1], img.shape[0], WINDOW_PX)
+    H, W = img.shape[:2]
+
+    def window_frame():
+        detect_in_window(plant.render_window(x0, y0, size), x0, y0, W, H)
+
+    print(f"window {size}x{size} render + detection {median_us(window_frame, 60) / 1e3:6.2f} ms"
+          f"   (the window readout, around the marker)")
 
     # Headless real-time factor: pressing controller at 1 kHz, camera at its fps.
     plant.reset()
