@@ -41,6 +41,18 @@ SCREEN_POINT_JS = """([name, u, v, W, H, rw, rh]) => {
 }"""
 
 
+# Whether the camera-image panel shows a texture (viser's image mesh: a double-sided
+# plane whose material gets a map once the browser has decoded a frame).
+IMAGE_SHOWN_JS = """(name) => {
+  const node = window.__viserMutable.nodeRefFromName[name];
+  let shown = false;
+  if (node) node.traverse(o => {
+    if (o.type === 'Mesh' && o.material && o.material.side === 2 && o.material.map) shown = true;
+  });
+  return shown;
+}"""
+
+
 def test_click_in_the_browser_moves_the_tip_there():
     assert CHROMIUM is not None, "CI=true but chromium is not installed"
     from playwright.sync_api import sync_playwright
@@ -84,6 +96,11 @@ def test_click_in_the_browser_moves_the_tip_there():
                 wait_until(lambda: error_to_click() < 2.0, 60, "the tip to reach the click")
                 time.sleep(1.0)  # and it stays there
                 assert error() < 2.0 and error_to_click() < 2.0
+                # the page shows the camera image (software WebGL on a busy machine decodes
+                # a frame in a few hundred ms, and viser drops a decode that a newer frame
+                # overtakes: it can take seconds)
+                page.wait_for_function(f"() => ({IMAGE_SHOWN_JS})({IMAGE_NODE!r})",
+                                       timeout=60000)
                 ARTIFACTS.mkdir(exist_ok=True)
                 page.screenshot(path=str(ARTIFACTS / "browser_click.png"))
             finally:
