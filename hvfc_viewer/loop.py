@@ -186,7 +186,7 @@ class Loop:
         self.guard = TorqueGuard(TORQUE_LIMITS, TORQUE_RATE_LIMIT, self.dt, t0.g)
         tgt = self.scenario.target
         start_pixel = self.camera.project(t0.x)[:2]
-        self.p_d_fixed = np.array(tgt.pixel) if tgt.pixel is not None else start_pixel
+        self.p_d_fixed = np.array(tgt.pixel if tgt.pixel is not None else start_pixel, float)
         self.ellipse = tgt if tgt.is_ellipse else None
         self._p_last: np.ndarray | None = None
         self.marker_lost_frames = 0
