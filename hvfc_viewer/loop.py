@@ -165,6 +165,9 @@ class Loop:
 
     @f_d.setter
     def f_d(self, value: float) -> None:
+        value = float(value)
+        if not (math.isfinite(value) and value > 0.0):
+            raise ValueError(f"f_d: must be a finite force > 0 N, got {value!r}")
         self._fparams[kn.F_FD] = value
 
     # -- commands ------------------------------------------------------------------------

@@ -66,6 +66,12 @@ def test_commands_from_other_threads_apply_and_bad_ones_are_recorded(loop):
             time.sleep(0.01)
         assert loop.f_d == 5.0
         assert "unknown link 'panda_link9'" in r.errors[-1]
+        r.submit(lambda lp: setattr(lp, "f_d", float("nan")))  # refused, f_d kept
+        t0 = time.time()
+        while "f_d: must be a finite force" not in r.errors[-1] and time.time() - t0 < 5:
+            time.sleep(0.01)
+        assert "f_d: must be a finite force > 0 N, got nan" in r.errors[-1]
+        assert loop.f_d == 5.0
         t = r.latest().snapshot.t
         time.sleep(0.2)
         assert r.latest().snapshot.t > t and r.alive
