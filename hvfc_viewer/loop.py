@@ -128,9 +128,7 @@ class Loop:
         if readout not in READOUTS:
             raise ValueError(f"readout: expected one of {READOUTS}, got {readout!r}")
         self.readout = readout
-        law = law or scenario.law
-        if law not in LAWS:
-            raise ValueError(f"law: expected one of {tuple(LAWS)}, got {law!r}")
+        self.law_name = law or scenario.law  # validated
         self.scenario = scenario
         self.vision = vision
         self.plant = plant or Plant(scenario.scene)
@@ -140,7 +138,6 @@ class Loop:
         # The controller's calibration of the camera (here: exact).
         self.camera = PinholeCamera.from_pose(cam.position, cam.look_at, cam.fovy_deg,
                                               cam.width, cam.height)
-        self.law_name = law
         self.gains = scenario.gains
         self.q_d = np.array(scenario.q_d, float)
         # The compiled controller step's inputs (kernels.controller_step): the force
@@ -157,6 +154,17 @@ class Loop:
         self._commands: collections.deque[Command] = collections.deque()
         self.log = Log(int(math.ceil(scenario.duration / self.dt)) + 2) if log else None
         self.reset()
+
+    @property
+    def law_name(self) -> str:
+        """"hvfc" or "pvfc" (they differ only in the force term)."""
+        return self._law_name
+
+    @law_name.setter
+    def law_name(self, law: str) -> None:
+        if law not in LAWS:
+            raise ValueError(f"law: expected one of {tuple(LAWS)}, got {law!r}")
+        self._law_name, self._project_force = law, PROJECTS_FORCE[law]
 
     @property
     def f_d(self) -> float:
@@ -266,7 +274,7 @@ class Loop:
         row = log.next_row() if log is not None else self._row
         refused = kn.controller_step(
             terms.J, terms.M, terms.C, terms.dJ, terms.g, terms.x, q, dq, p, F_e, tau_e, p_d,
-            self.q_d, self.gains.packed, camera.packed, PROJECTS_FORCE[self.law_name],
+            self.q_d, self.gains.packed, camera.packed, self._project_force,
             self._fparams, self._fstate, guard.last, guard.limits, guard.max_delta,
             self._law_out, row, self._cols)
         if refused:

@@ -72,6 +72,12 @@ def test_commands_from_other_threads_apply_and_bad_ones_are_recorded(loop):
             time.sleep(0.01)
         assert "f_d: must be a finite force > 0 N, got nan" in r.errors[-1]
         assert loop.f_d == 5.0
+        r.submit(lambda lp: setattr(lp, "law_name", "lqr"))
+        t0 = time.time()
+        while "law: expected one of" not in r.errors[-1] and time.time() - t0 < 5:
+            time.sleep(0.01)
+        assert "law: expected one of ('hvfc', 'pvfc'), got 'lqr'" in r.errors[-1]
+        assert loop.law_name == "hvfc"
         t = r.latest().snapshot.t
         time.sleep(0.2)
         assert r.latest().snapshot.t > t and r.alive
