@@ -126,6 +126,15 @@ class References:
         # (dq_d = ddq_d = 0)
 
 
+def _view(offset: int, size: int, doc: str, shape: tuple | None = None) -> property:
+    """A read-only attribute: LawOutput.values[offset:offset + size] (reshaped)."""
+    def get(self) -> np.ndarray:
+        v = self.values[offset:offset + size]
+        return v if shape is None else v.reshape(shape)
+
+    return property(get, doc=doc)
+
+
 class LawOutput:
     """The torque and the law's intermediate terms (for plots, logs and tests): views into
     the kernel's packed output (layout `kernels.O_*`).
@@ -144,40 +153,13 @@ class LawOutput:
     def __repr__(self) -> str:
         return f"LawOutput(tau={self.tau!r}, F_c={self.F_c!r}, V={self.V!r})"
 
-    @property
-    def tau(self) -> np.ndarray:
-        """(7,) [Nm] tau_c of eq. (8), before any limit."""
-        return self.values[kn.O_TAU:kn.O_TAU + NQ]
-
-    @property
-    def F_c(self) -> np.ndarray:
-        """(3,) [N] hybrid control force, eq. (13)."""
-        return self.values[kn.O_FC:kn.O_FC + 3]
-
-    @property
-    def tau_null(self) -> np.ndarray:
-        """(7,) [Nm] M N tau_n."""
-        return self.values[kn.O_TAU_NULL:kn.O_TAU_NULL + NQ]
-
-    @property
-    def zeta(self) -> np.ndarray:
-        """(3,) unit line of sight of the force loop."""
-        return self.values[kn.O_ZETA:kn.O_ZETA + 3]
-
-    @property
-    def Lambda(self) -> np.ndarray:
-        """(3,3) task-space inertia (J M^-1 J^T)^-1."""
-        return self.values[kn.O_LAMBDA:kn.O_LAMBDA + 9].reshape(3, 3)
-
-    @property
-    def dx(self) -> np.ndarray:
-        """(3,) [m/s] tool-tip velocity J dq."""
-        return self.values[kn.O_DX:kn.O_DX + 3]
-
-    @property
-    def F_tilde(self) -> np.ndarray:
-        """(3,) [N] F_e - F_d."""
-        return self.values[kn.O_FT:kn.O_FT + 3]
+    tau = _view(kn.O_TAU, NQ, "(7,) [Nm] tau_c of eq. (8), before any limit.")
+    F_c = _view(kn.O_FC, 3, "(3,) [N] hybrid control force, eq. (13).")
+    tau_null = _view(kn.O_TAU_NULL, NQ, "(7,) [Nm] M N tau_n.")
+    zeta = _view(kn.O_ZETA, 3, "(3,) unit line of sight of the force loop.")
+    Lambda = _view(kn.O_LAMBDA, 9, "(3,3) task-space inertia (J M^-1 J^T)^-1.", (3, 3))
+    dx = _view(kn.O_DX, 3, "(3,) [m/s] tool-tip velocity J dq.")
+    F_tilde = _view(kn.O_FT, 3, "(3,) [N] F_e - F_d.")
 
     @property
     def V(self) -> float:

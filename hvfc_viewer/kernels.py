@@ -51,7 +51,7 @@ def _sig(ret: str, *args: str) -> str:
     return f"{ret}({', '.join(args)})"
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
+@njit(**_OPTS)
 def _solve_spd(M, B, X):
     """X = M^-1 B^T (n x m) for symmetric positive definite M (n x n) and B (m x n), by
     Cholesky M = L L^T and two triangular solves per row of B (a non-positive M gives NaN)."""

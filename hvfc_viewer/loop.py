@@ -20,7 +20,7 @@ import numpy as np
 
 from . import kernels as kn
 from .camera import PinholeCamera
-from .control import LAWS, PROJECTS_FORCE, Gains, LawOutput, TorqueGuard
+from .control import LAWS, PROJECTS_FORCE, Gains, TorqueGuard
 from .plant import Plant
 from .robot import TOOL_OFFSET, TOOL_PARENT_FRAME, TORQUE_LIMITS, TORQUE_RATE_LIMIT, PandaModel
 from .scenario import Scenario
@@ -286,13 +286,6 @@ class Loop:
         row[_CONTACT] = plant.in_contact()
         self.steps += 1
         self._tick_state = (row, terms, frame, p_meas)
-
-    @property
-    def last(self) -> LawOutput | None:
-        """The law's output at the last tick (a copy)."""
-        if self._tick_state is None:
-            return None
-        return LawOutput(self._law_out.copy(), self._tick_state[1], self.camera)
 
     def snapshot(self) -> Snapshot | None:
         """A summary of the last tick (built on demand, so the 1 kHz tick stays lean)."""
