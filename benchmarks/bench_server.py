@@ -1,10 +1,18 @@
 """Server benchmark: real-time factor and loop jitter with 1 and 4 headless clients, click ->
-p_d latency, camera-image frame rate at a client.
+p_d latency, camera-image frame rate at a client; with --browser, a real chromium page too,
+in its 3D view and in its camera view, with the page's own frame rate and the rate at which
+the camera image it shows changes.
 
-    python benchmarks/bench_server.py [--seconds 10] [--clients 1 4]
+    python benchmarks/bench_server.py [--seconds 10] [--clients 1 4] [--browser]
+                                      [--viewport 1280 800] [--views orbit camera]
 
-Clients are headless websocket clients speaking viser's protocol (tests/viser_client.py),
-not browsers.
+Clients are headless websocket clients speaking viser's protocol (tests/viser_client.py).
+The chromium page (Debian's, headless, software WebGL) is measured in the page itself
+(tests/page_probe.py): WebGL frames drawn per second, and displayed image changes per
+second, i.e. frames that show a camera image other than the one shown before. While the
+browser is measured the target follows the ellipse, so the image changes all the time.
+The machine's load average is printed beside the figures: other work on the same cores
+changes them.
 """
 
 from __future__ import annotations
@@ -19,63 +27,86 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent.parent / "tests"))
 
 import numpy as np  # noqa: E402
+import page_probe  # noqa: E402
 from viser_client import ViserTestClient, free_port  # noqa: E402
 
+from hvfc_viewer.app.controls import start_ellipse  # noqa: E402
 from hvfc_viewer.app.page import IMAGE_NODE, App  # noqa: E402
+from hvfc_viewer.app.views import CAMERA_VIEW_LABEL  # noqa: E402
 
 VIEWPORT = [1280, 800]  # [px] of the chromium page
 
 
-def measure(n_clients: int, seconds: float, browser: bool = False) -> None:
-    app = App(port=free_port()).start()
-    clients = [ViserTestClient(app.port) for _ in range(n_clients)]
-    pw = chromium = None
-    if browser:  # a real page too: Debian's chromium, headless, software WebGL
-        import shutil
+def click_latency(app: App, client: ViserTestClient, client_id: int,
+                  n: int = 20) -> np.ndarray:
+    """[ms] from a click on the picture-in-picture image to p_d in the loop."""
+    view = app.views.get(client_id)
+    lat = []
+    for k in range(n):
+        u, v = 300.0 + (k % 5) * 7.0, 260.0 + (k % 3) * 9.0
+        o, d = view.panel.ray_through_pixel(u, v)
+        t0 = time.perf_counter()
+        client.click_scene(o, d)
+        while np.linalg.norm(app.loop.p_d_fixed - [u, v]) > 0.5:
+            if time.perf_counter() - t0 > 2.0:
+                break
+            time.sleep(0.0005)
+        lat.append((time.perf_counter() - t0) * 1e3)
+        time.sleep(0.1)
+    return np.array(lat)
 
+
+def measure(n_clients: int, seconds: float, view: str | None = None) -> None:
+    """One run: `n_clients` headless clients, plus a chromium page in `view` ("orbit" or
+    "camera") if given."""
+    app = App(port=free_port()).start()
+    pw = chromium = page = None
+    if view is not None:  # a real page too: Debian's chromium, headless, software WebGL
         from playwright.sync_api import sync_playwright
 
+        app.runner.submit(start_ellipse)
         pw = sync_playwright().start()
-        chromium = pw.chromium.launch(
-            executable_path=shutil.which("chromium"), headless=True,
-            args=["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic",
-                  "--no-first-run", "--disable-background-networking",
-                  "--disable-component-update", "--disable-sync"])
+        chromium = page_probe.launch(pw)
         viewport = {"width": VIEWPORT[0], "height": VIEWPORT[1]}
         page = chromium.new_context(viewport=viewport).new_page()
         page.goto(f"http://127.0.0.1:{app.port}")
+        page_probe.install(page, IMAGE_NODE)
+        if view == "camera":
+            page.get_by_role("button", name=CAMERA_VIEW_LABEL).click()
         time.sleep(3.0)
+    browser_ids = {v.client.client_id for v in app.views.all()}
+    clients = [ViserTestClient(app.port) for _ in range(n_clients)]
     try:
         time.sleep(1.0)  # settle
         marks = [c.mark() for c in clients]
         app.runner.tick_lag.clear()
+        sent0 = {v.client.client_id: v.images_sent for v in app.views.all()}
+        probe0 = page_probe.read(page) if page is not None else None
         w0, s0 = time.perf_counter(), app.runner.latest().snapshot.t
         time.sleep(seconds)
         w1, s1 = time.perf_counter(), app.runner.latest().snapshot.t
+        probe1 = page_probe.read(page) if page is not None else None
+        sent1 = {v.client.client_id: v.images_sent for v in app.views.all()}
+        load = page_probe.load_average()
         lag = np.array(app.runner.tick_lag) * 1e3
         frames = [sum(1 for m in c.messages("SceneNodeUpdateMessage", since=mk)
                       if m["name"] == IMAGE_NODE and "_data" in m["updates"])
                   for c, mk in zip(clients, marks, strict=True)]
-        # click -> p_d in the loop
-        lat = []
-        for k in range(20):
-            u, v = 300.0 + (k % 5) * 7.0, 260.0 + (k % 3) * 9.0
-            o, d = app.panel.ray_through_pixel(u, v)
-            t0 = time.perf_counter()
-            clients[0].click_scene_node(IMAGE_NODE, o, d)
-            while np.linalg.norm(app.loop.p_d_fixed - [u, v]) > 0.5:
-                if time.perf_counter() - t0 > 2.0:
-                    break
-                time.sleep(0.0005)
-            lat.append((time.perf_counter() - t0) * 1e3)
-            time.sleep(0.1)
-        lat = np.array(lat)
-        who = f"{n_clients} client(s)" + (" + chromium" if browser else "")
-        print(f"{who}: real-time factor {(s1 - s0) / (w1 - w0):.3f}, "
-              f"tick lateness p50 {np.percentile(lag, 50):.2f} ms, "
-              f"p99 {np.percentile(lag, 99):.2f} ms, max {lag.max():.2f} ms; "
-              f"image at client {np.mean(frames) / (w1 - w0):.1f} fps; "
-              f"click -> p_d median {np.median(lat):.1f} ms, max {lat.max():.1f} ms")
+        first_headless = min(set(sent1) - browser_ids)  # clients[0]: they connect in turn
+        lat = click_latency(app, clients[0], first_headless)
+        who = f"{n_clients} client(s)" + (f" + chromium {VIEWPORT[0]}x{VIEWPORT[1]} "
+                                          f"({view} view)" if view else "")
+        line = (f"{who}: real-time factor {(s1 - s0) / (w1 - w0):.3f}, "
+                f"tick lateness p50 {np.percentile(lag, 50):.2f} ms, "
+                f"p99 {np.percentile(lag, 99):.2f} ms, max {lag.max():.2f} ms; "
+                f"image at client {np.mean(frames) / (w1 - w0):.1f} fps; "
+                f"click -> p_d median {np.median(lat):.1f} ms, max {lat.max():.1f} ms")
+        if page is not None:
+            r = page_probe.rates(probe0, probe1)
+            sent = sum(sent1[i] - sent0.get(i, 0) for i in browser_ids) / (w1 - w0)
+            line += (f"; page draws {r['frames']:.1f} frames/s, shows a new camera image "
+                     f"{r['changes']:.1f} times/s (sent {sent:.1f}/s)")
+        print(line + f"; load average {load:.2f}", flush=True)
     finally:
         for c in clients:
             c.close()
@@ -92,12 +123,15 @@ def main() -> None:
     ap.add_argument("--browser", action="store_true",
                     help="also measure with one chromium page open (1 websocket client)")
     ap.add_argument("--viewport", type=int, nargs=2, default=VIEWPORT, metavar=("W", "H"))
+    ap.add_argument("--views", nargs="+", default=["orbit", "camera"],
+                    choices=["orbit", "camera"], help="the page's views to measure")
     args = ap.parse_args()
     VIEWPORT[:] = args.viewport
     for n in args.clients:
         measure(n, args.seconds)
     if args.browser:
-        measure(1, args.seconds, browser=True)
+        for view in args.views:
+            measure(1, args.seconds, view=view)
 
 
 if __name__ == "__main__":

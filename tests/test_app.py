@@ -1,5 +1,6 @@
 """The web app, headless: a websocket client speaking viser's protocol drives the server."""
 
+import contextlib
 import math
 import socket
 import threading
@@ -8,10 +9,16 @@ import time
 import cv2
 import numpy as np
 import pytest
+import viser.transforms as vtf
 from conftest import wait_until
 from viser_client import ViserTestClient, free_port, matching
 
+from hvfc_viewer.app.camera_view import Letterbox
 from hvfc_viewer.app.page import IMAGE_NODE, App
+from hvfc_viewer.app.views import CAMERA_VIEW_LABEL, ORBIT_VIEW_LABEL, PIP_SIZES
+
+# a browser that leaves while its stream sends: viser drops the message and warns
+pytestmark = pytest.mark.filterwarnings("ignore:Queued a .* on a closed connection:UserWarning")
 
 
 @pytest.fixture(scope="module")
@@ -21,10 +28,32 @@ def app():
     a.stop()
 
 
+@contextlib.contextmanager
+def connected(app, **kwargs):
+    """A test client and the server's view of it (its `ClientView`)."""
+    before = {v.client.client_id for v in app.views.all()}
+    with ViserTestClient(app.port, **kwargs) as c:
+        view = wait_until(lambda: next((v for v in app.views.all()
+                                        if v.client.client_id not in before), None),
+                          what="the client's view")
+        c.scene_node(IMAGE_NODE, timeout=10.0)  # its own picture-in-picture panel
+        yield c, view
+
+
 @pytest.fixture()
 def client(app):
-    with ViserTestClient(app.port) as c:
+    with connected(app) as (c, _view):
         yield c
+
+
+@pytest.fixture()
+def client_view(app):
+    with connected(app) as pair:
+        yield pair
+
+
+def notifications(client, since=0):
+    return [m["props"]["body"] for m in client.messages("NotificationShowMessage", since=since)]
 
 
 def sim_time(app):
@@ -47,7 +76,9 @@ def test_scene_and_camera_image_arrive_and_keep_updating(app, client):
         msgs.append(m)
         mark = client.mark()
     img = cv2.imdecode(np.frombuffer(msgs[-1]["updates"]["_data"], np.uint8), cv2.IMREAD_COLOR)
-    assert img.shape == (480, 640, 3)
+    # sent at the size the picture-in-picture panel is drawn: a share of the canvas height
+    h = math.ceil(PIP_SIZES["small"] * 480)
+    assert img.shape == (h, round(h * 640 / 480), 3)
     assert msgs[0]["updates"]["_data"] != msgs[-1]["updates"]["_data"]  # a live stream
     # robot poses stream too
     mark = client.mark()
@@ -55,27 +86,201 @@ def test_scene_and_camera_image_arrive_and_keep_updating(app, client):
                     timeout=5.0)
 
 
-def test_click_on_image_sets_the_target_pixel(app, client):
+def test_click_on_image_sets_the_target_pixel(app, client_view):
+    client, view = client_view
     u, v = 347.0, 268.0
-    o, d = app.panel.ray_through_pixel(u, v)
-    client.click_scene_node(IMAGE_NODE, o, d)
+    o, d = view.panel.ray_through_pixel(u, v)
+    client.click_scene(o, d)
     wait_until(lambda: np.linalg.norm(app.loop.p_d_fixed - [u, v]) < 0.5,
                what="p_d to follow the click")
-    assert np.abs(app.loop.p_d_fixed - [u, v]).max() < 0.5
+    assert np.abs(app.loop.p_d_fixed - [u, v]).max() < 1e-6
     assert app.loop.ellipse is None
 
 
-def test_click_off_the_image_is_refused_and_the_loop_runs_on(app, client):
+def test_click_on_the_surface_targets_its_projection(app, client_view):
+    client, view = client_view
+    surf = app.scenario.scene.surface
+    R, n = surf.rotation, surf.normal
+    point = np.array(surf.point) + R @ [0.08, -0.05, 0.0]  # on the top face
+    origin = point + 0.8 * n + 0.3 * R[:, 0]  # from above, at a slant
+    client.click_scene(origin, point - origin)
+    expected = app.loop.camera.project(point)[:2]
+    wait_until(lambda: np.linalg.norm(app.loop.p_d_fixed - expected) < 1e-6,
+               what="p_d at the clicked point's projection")
+    assert app.loop.ellipse is None
+
+
+def test_clicks_off_image_and_surface_are_refused_to_that_client_only(app):
+    with connected(app) as (a, view_a), connected(app) as (b, _view_b):
+        before = app.loop.p_d_fixed.copy()
+        n_refused = len(app.refused)
+        marks = a.mark(), b.mark()
+        surf = app.scenario.scene.surface
+        o, d = view_a.panel.ray_through_pixel(320, 240)
+        a.click_scene(o, -d)  # pointing away from the panel and the surface
+        p = np.array(surf.point)
+        a.click_scene(p + surf.normal + 5.0 * surf.rotation[:, 0], -surf.normal)  # beside it
+        a.click_scene(p - surf.normal, surf.normal)  # at its underside
+        wait_until(lambda: len(notifications(a, marks[0])) >= 3, what="three notifications")
+        said = notifications(a, marks[0])
+        assert said == app.refused[n_refused:n_refused + 3]
+        assert "not on the surface" in said[1] and "top face" in said[2]
+        time.sleep(0.3)
+        assert notifications(b, marks[1]) == []  # the other browser is not told
+        t0 = sim_time(app)
+        wait_until(lambda: sim_time(app) > t0 + 0.2, what="the loop to keep running")
+        np.testing.assert_array_equal(app.loop.p_d_fixed, before)
+
+
+@pytest.mark.parametrize("u, v, why", [(float("nan"), 3.0, "finite"),
+                                        (640.5, 10.0, "outside"), (-2.0, 10.0, "outside")])
+def test_request_target_refuses_bad_pixels(app, u, v, why):
     before = app.loop.p_d_fixed.copy()
-    n_refused = len(app.refused)
-    o, d = app.panel.ray_through_pixel(320, 240)
-    client.click_scene_node(IMAGE_NODE, o, -d)  # pointing away from the panel
-    client.click_scene_node(IMAGE_NODE, o + 5.0 * app.panel.R[:, 0], d)  # misses it
-    wait_until(lambda: len(app.refused) >= n_refused + 2, what="two refusals")
-    assert "off the camera image" in app.refused[-1]
-    t0 = sim_time(app)
-    wait_until(lambda: sim_time(app) > t0 + 0.2, what="the loop to keep running")
+    assert not app.controls.request_target(u, v)
+    assert why in app.refused[-1]
+    time.sleep(0.05)
     np.testing.assert_array_equal(app.loop.p_d_fixed, before)
+
+
+def test_target_admission_is_asked_and_its_refusal_told(app, client_view):
+    client, view = client_view
+    asked = []
+
+    def admission(u, v):
+        asked.append((u, v))
+        return "not reachable" if u > 400 else None
+
+    app.controls.admission = admission
+    try:
+        mark = client.mark()
+        client.click_scene(*view.panel.ray_through_pixel(500.0, 200.0))
+        wait_until(lambda: notifications(client, mark), what="the refusal")
+        assert "not reachable" in notifications(client, mark)[0]
+        client.click_scene(*view.panel.ray_through_pixel(300.0, 200.0))
+        wait_until(lambda: np.linalg.norm(app.loop.p_d_fixed - [300, 200]) < 1e-6,
+                   what="the admitted target")
+        assert [round(u) for u, _ in asked] == [500, 300]
+    finally:
+        app.controls.admission = None
+
+
+def camera_messages(client, since):
+    return [m for m in client.messages(since=since) if m["type"].startswith("SetCamera")]
+
+
+def last_camera(client, since):
+    """The camera pose the server last set on `client` (position, look_at, up, fov)."""
+    fields = {"SetCameraPositionMessage": ("position", "position"),
+              "SetCameraLookAtMessage": ("look_at", "look_at"),
+              "SetCameraUpDirectionMessage": ("up_direction", "position"),  # viser's name
+              "SetCameraFovMessage": ("fov", "fov")}
+    out = {}
+    for m in camera_messages(client, since):
+        if m["type"] in fields:
+            key, field = fields[m["type"]]
+            out[key] = np.array(m[field], float)
+    return out
+
+
+def test_camera_view_and_3d_view_switch_per_client(app):
+    wide = dict(image_width=1280, image_height=800, position=(1.0, -2.0, 1.5),
+                look_at=(0.2, 0.1, 0.4), up_direction=(0.0, 0.0, 1.0),
+                wxyz=(1.0, 0.0, 0.0, 0.0))
+    with connected(app, camera=wide) as (a, view_a), connected(app) as (b, view_b):
+        marks = a.mark(), b.mark()
+        a.click_button(CAMERA_VIEW_LABEL)
+        wait_until(lambda: view_a.mode == "camera" and a.messages(
+            "BackgroundImageMessage", since=marks[0]), what="a's camera view")
+        cam = app.loop.camera
+        got = last_camera(a, marks[0])
+        np.testing.assert_allclose(got["position"], cam.position, atol=1e-9)
+        forward = got["look_at"] - got["position"]
+        np.testing.assert_allclose(forward / np.linalg.norm(forward), cam.cRb[2], atol=1e-9)
+        np.testing.assert_allclose(got["up_direction"], -cam.cRb[1], atol=1e-9)
+        box = Letterbox.fit(640, 480, 1280 / 800)
+        assert (box.padded_W, box.padded_H) == (768, 480)
+        assert got["fov"] == pytest.approx(math.radians(45.0))  # pads sideways: camera's fovy
+        bg = a.messages("BackgroundImageMessage", since=marks[0])[-1]
+        img = cv2.imdecode(np.frombuffer(bg["rgb_data"], np.uint8), cv2.IMREAD_COLOR)
+        assert img.shape == (480, 768, 3)
+        assert img[:, :60].max() < 30 and img[:, -60:].max() < 30  # black bars, centred
+        # what the image already shows is hidden for a, by invisible nodes of its own
+        hidden = {m["name"] for m in a.messages("FrameMessage", since=marks[0])
+                  if m.get("owner") and not m["props"].get("show_axes", True)}
+        assert {"/robot", "/surface"} <= hidden
+        assert view_b.mode == "orbit"
+        assert camera_messages(b, marks[1]) == []  # b's view is untouched
+        assert b.messages("BackgroundImageMessage", since=marks[1]) == []
+        # a click on the image sets p_d at that pixel; one on the letterbox is refused
+        u, v = 123.0, 401.0
+        x, y = box.screen_from_pixel(u, v)
+        a.click_scene((0, 0, 0), (0, 0, 1), screen_pos=(x, y))
+        wait_until(lambda: np.linalg.norm(app.loop.p_d_fixed - [u, v]) < 1e-6,
+                   what="p_d at the clicked pixel")
+        mark = a.mark()
+        a.click_scene((0, 0, 0), (0, 0, 1), screen_pos=(0.02, 0.5))
+        wait_until(lambda: notifications(a, mark), what="the letterbox refusal")
+        assert "letterbox" in notifications(a, mark)[0]
+        # back: a's previous orbit view, b still untouched
+        mark = a.mark()
+        a.click_button(ORBIT_VIEW_LABEL)
+        wait_until(lambda: view_a.mode == "orbit" and camera_messages(a, mark))
+        wait_until(lambda: "up_direction" in last_camera(a, mark))
+        got = last_camera(a, mark)
+        np.testing.assert_allclose(got["position"], wide["position"])
+        np.testing.assert_allclose(got["look_at"], wide["look_at"])
+        np.testing.assert_allclose(got["up_direction"], wide["up_direction"])
+        assert a.messages("BackgroundImageMessage", since=mark)[-1]["rgb_data"] is None
+        removed = {m["name"] for m in a.messages("RemoveSceneNodeMessage", since=mark)}
+        assert {"/robot", "/surface"} <= removed
+        assert camera_messages(b, marks[1]) == []
+
+
+def test_picture_in_picture_follows_the_viewer_and_can_be_hidden(app, client_view):
+    client, view = client_view
+    mark = client.mark()
+    client.send_camera(position=(2.0, 1.0, 1.2), look_at=(0.3, 0.1, 0.4),
+                       wxyz=(0.5, -0.5, 0.5, 0.5))
+    wait_until(lambda: np.allclose(view.client.camera.position, (2.0, 1.0, 1.2)))
+    node = wait_until(lambda: (n := client.scene_node(IMAGE_NODE)) and np.allclose(
+        n.get("position"), view.panel.center) and n, what="the panel to move along")
+    # it faces the viewer, PIP_DISTANCE ahead, at its share of the view's height
+    R = view.panel.R
+    np.testing.assert_allclose(R, vtf.SO3(np.array((0.5, -0.5, 0.5, 0.5))).as_matrix(),
+                               atol=1e-12)
+    ahead = (np.array(node["position"]) - np.array((2.0, 1.0, 1.2))) @ R[:, 2]
+    assert ahead == pytest.approx(0.05)
+    fov = view.client.camera.fov
+    share = view.panel.render_height / (2 * ahead * math.tan(fov / 2))
+    assert share == pytest.approx(PIP_SIZES["small"])
+    o, d = view.panel.ray_through_pixel(200.0, 100.0)
+    client.click_scene(o, d)
+    wait_until(lambda: np.linalg.norm(app.loop.p_d_fixed - [200, 100]) < 1e-6)
+    client.send_gui_value("camera image", "large")
+    wait_until(lambda: view.panel.render_height / (2 * ahead * math.tan(fov / 2))
+               == pytest.approx(PIP_SIZES["large"]), what="the large panel")
+    client.send_gui_value("camera image", "hidden")
+    wait_until(lambda: client.scene_node(IMAGE_NODE).get("visible") is False,
+               what="the panel hidden")
+    n_refused = len(app.refused)
+    client.click_scene(*view.panel.ray_through_pixel(200.0, 100.0))  # not there any more
+    wait_until(lambda: len(app.refused) > n_refused, what="the click to miss")
+    assert client.messages(since=mark)
+
+
+def test_a_browser_that_does_not_answer_gets_few_images(app):
+    """Pacing: the next frame goes to a browser only once it has taken the previous one
+    (or after PING_TIMEOUT); a page that answers keeps streaming."""
+    from hvfc_viewer.app.views import PING_TIMEOUT
+
+    with connected(app, answer_storage=False) as (mute, mute_view), \
+            connected(app) as (live, live_view):
+        time.sleep(0.5)
+        n0, m0 = mute_view.images_sent, live_view.images_sent
+        time.sleep(3.0)
+        n1, m1 = mute_view.images_sent, live_view.images_sent
+        assert n1 - n0 <= 3.0 / PING_TIMEOUT + 1
+        assert m1 - m0 > 3 * (n1 - n0 + 1)
 
 
 def test_slider_reaches_the_controller_gains(app, client):
@@ -96,9 +301,12 @@ def test_slider_reaches_the_controller_gains(app, client):
 def test_bad_slider_values_are_refused(app, client, bad):
     before = app.loop.gains
     n = len(app.refused)
+    mark = client.mark()
     client.send_gui_value("K_I", bad)
     wait_until(lambda: len(app.refused) > n, what="a refusal")
     assert "K_I" in app.refused[-1]
+    wait_until(lambda: notifications(client, mark), what="the browser to be told")
+    assert "K_I" in notifications(client, mark)[0]
     t0 = sim_time(app)
     wait_until(lambda: sim_time(app) > t0 + 0.2, what="the loop to keep running")
     np.testing.assert_array_equal(app.loop.gains.K_I, before.K_I)
@@ -141,10 +349,10 @@ def test_law_dropdown_pause_resume_and_reset(app, client):
 
 
 def test_several_clients_see_the_same_simulation(app):
-    with ViserTestClient(app.port) as a, ViserTestClient(app.port) as b:
+    with connected(app) as (a, _), connected(app) as (b, view_b):
         u, v = 300.0, 280.0
-        o, d = app.panel.ray_through_pixel(u, v)
-        b.click_scene_node(IMAGE_NODE, o, d)  # any client can steer
+        o, d = view_b.panel.ray_through_pixel(u, v)
+        b.click_scene(o, d)  # any client can steer
         wait_until(lambda: np.linalg.norm(app.loop.p_d_fixed - [u, v]) < 0.5)
         for c in (a, b):
             mark = c.mark()

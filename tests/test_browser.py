@@ -1,114 +1,263 @@
-"""The app in a real browser: Debian's chromium, driven by playwright.
+"""The app in a real browser: Debian's chromium, headless, driven by playwright.
 
-Outside CI the test skips when there is no chromium; with CI=true it must run.
+One server and one page (1280x800) for the module: clicks through the camera view, on the
+surface in the 3D view, on the picture-in-picture image after orbiting; the rate at which the
+camera image the page shows changes, measured in the page; the page at 1280x720.
+Outside CI the module skips when there is no chromium; with CI=true it must run.
 """
 
+import math
 import os
 import pathlib
-import shutil
 import time
 
 import numpy as np
+import page_probe
 import pytest
 from conftest import wait_until
 from viser_client import free_port
 
+from hvfc_viewer.app.camera_view import Letterbox
+from hvfc_viewer.app.controls import start_ellipse
 from hvfc_viewer.app.page import IMAGE_NODE, App
+from hvfc_viewer.app.views import CAMERA_VIEW_LABEL, ORBIT_VIEW_LABEL
 
-CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
 IN_CI = os.environ.get("CI", "").lower() == "true"
 ARTIFACTS = pathlib.Path(__file__).resolve().parent.parent / "artifacts"
-FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
-         "--disable-background-networking", "--disable-component-update", "--disable-sync"]
+VIEWPORT = {"width": 1280, "height": 800}
+# The displayed-image rate this machine's page reaches (benchmarks/bench_server.py
+# --browser; README): asserted as a floor, the product goal being 10 a second.
+SHOWN_PER_SECOND_FLOOR = 10.0
 
-pytestmark = pytest.mark.slow
+pytestmark = [pytest.mark.slow, pytest.mark.filterwarnings(
+    "ignore:Queued a .* on a closed connection:UserWarning")]
 
-if CHROMIUM is None and not IN_CI:
+if page_probe.CHROMIUM is None and not IN_CI:
     pytest.skip("no chromium on this machine (Debian package `chromium`); CI installs it",
                 allow_module_level=True)
 
-# Screen position of image pixel (u, v): the node's world matrix times the local point,
-# then the page camera's view and projection, then the canvas rectangle.
-SCREEN_POINT_JS = """([name, u, v, W, H, rw, rh]) => {
-  const m = window.__viserMutable;
-  const node = m && m.nodeRefFromName ? m.nodeRefFromName[name] : undefined;
-  if (!node || !m.camera) return null;
+# The canvas's rectangle on the page [CSS px]: left, top, width, height.
+CANVAS_RECT_JS = """() => {
+  const r = window.__viserMutable.canvas.getBoundingClientRect();
+  return [r.left, r.top, r.width, r.height];
+}"""
+
+# Screen point [CSS px] of a world point (viser's frame): through the scene root's transform
+# (viser's world is z-up inside three.js's y-up), the page camera, the canvas rectangle.
+WORLD_TO_SCREEN_JS = """([x, y, z]) => {
+  const m = window.__viserMutable, root = m.nodeRefFromName[''];
+  root.updateWorldMatrix(true, false);
+  const p = m.camera.position.clone().set(x, y, z).applyMatrix4(root.matrixWorld);
+  p.project(m.camera);
+  const r = m.canvas.getBoundingClientRect();
+  return [r.left + (p.x + 1) / 2 * r.width, r.top + (1 - p.y) / 2 * r.height];
+}"""
+
+# Screen point of pixel (u, v) of an image node: its world matrix times the local point.
+IMAGE_POINT_JS = """([name, u, v, W, H]) => {
+  const m = window.__viserMutable, node = m.nodeRefFromName[name];
+  let mesh = null;
+  node.traverse(o => { if (o.isMesh) mesh = o; });
+  const g = mesh.geometry.parameters;
+  mesh.updateWorldMatrix(true, false);
+  // the mesh is the plane turned by pi about x: image v grows along the plane's -y
+  const p = m.camera.position.clone().set(((u + 0.5) / W - 0.5) * g.width,
+                                          -((v + 0.5) / H - 0.5) * g.height, 0.0);
+  p.applyMatrix4(mesh.matrixWorld).project(m.camera);
+  const r = m.canvas.getBoundingClientRect();
+  return [r.left + (p.x + 1) / 2 * r.width, r.top + (1 - p.y) / 2 * r.height];
+}"""
+
+# World position (viser's frame) of a scene node as the page has it.
+NODE_POSITION_JS = """(name) => {
+  const m = window.__viserMutable, root = m.nodeRefFromName[''], node = m.nodeRefFromName[name];
+  root.updateWorldMatrix(true, false);
   node.updateWorldMatrix(true, false);
-  const p = node.position.clone();
-  p.set(((u + 0.5) / W - 0.5) * rw, ((v + 0.5) / H - 0.5) * rh, 0.0);
-  p.applyMatrix4(node.matrixWorld);
-  p.applyMatrix4(m.camera.matrixWorldInverse).applyMatrix4(m.camera.projectionMatrix);
-  const rect = document.querySelector("canvas").getBoundingClientRect();
-  return [rect.left + (p.x + 1) / 2 * rect.width, rect.top + (1 - p.y) / 2 * rect.height];
+  const p = m.camera.position.clone().setFromMatrixPosition(node.matrixWorld);
+  return p.applyMatrix4(root.matrixWorld.clone().invert()).toArray();
 }"""
 
 
-# Whether the camera-image panel shows a texture (viser's image mesh: a double-sided
-# plane whose material gets a map once the browser has decoded a frame).
-IMAGE_SHOWN_JS = """(name) => {
-  const node = window.__viserMutable.nodeRefFromName[name];
-  let shown = false;
-  if (node) node.traverse(o => {
-    if (o.type === 'Mesh' && o.material && o.material.side === 2 && o.material.map) shown = true;
-  });
-  return shown;
-}"""
-
-
-def test_click_in_the_browser_moves_the_tip_there():
-    assert CHROMIUM is not None, "CI=true but chromium is not installed"
+@pytest.fixture(scope="module")
+def session():
     from playwright.sync_api import sync_playwright
 
     app = App(port=free_port()).start()
     try:
         with sync_playwright() as pw:
-            browser = pw.chromium.launch(executable_path=CHROMIUM, args=FLAGS, headless=True)
-            context = browser.new_context(viewport={"width": 1280, "height": 800})
+            browser = page_probe.launch(pw)
+            context = browser.new_context(viewport=VIEWPORT)
             try:
                 page = context.new_page()
                 page.goto(f"http://127.0.0.1:{app.port}")
-                panel = app.panel
-                args = [IMAGE_NODE, 0.0, 0.0, panel.W, panel.H, panel.render_width,
-                        panel.render_height]
-                page.wait_for_function(f"() => ({SCREEN_POINT_JS})({args}) !== null",
-                                       timeout=30000)
-                wait_until(lambda: app.images_sent > 10, 20, "the camera image stream")
-
-                def error():
-                    s = app.runner.latest().snapshot
-                    return float(np.linalg.norm(s.p_true - s.p_d))
-
-                # the tip first settles on the scenario's target; then a clean 25 px step
-                wait_until(lambda: error() < 0.5, 60, "the tip to settle on the first target")
-                p0 = app.runner.latest().snapshot.p_true
-                u, v = float(np.round(p0[0] + 20.0)), float(np.round(p0[1] + 15.0))
-                x, y = page.evaluate(SCREEN_POINT_JS, [IMAGE_NODE, u, v, panel.W, panel.H,
-                                                       panel.render_width,
-                                                       panel.render_height])
-                page.mouse.click(x, y)
-                wait_until(lambda: app.loop.ellipse is None
-                           and np.linalg.norm(app.loop.p_d_fixed - [u, v]) < 3.0, 10,
-                           "p_d to follow the click")
-                assert np.linalg.norm(app.loop.p_d_fixed - [u, v]) < 3.0
-
-                def error_to_click():
-                    return float(np.linalg.norm(app.runner.latest().snapshot.p_true - [u, v]))
-
-                assert error_to_click() > 20.0
-                wait_until(lambda: error_to_click() < 2.0, 60, "the tip to reach the click")
-                time.sleep(1.0)  # and it stays there
-                assert error() < 2.0 and error_to_click() < 2.0
-                # the page shows the camera image (software WebGL on a busy machine decodes
-                # a frame in a few hundred ms, and viser drops a decode that a newer frame
-                # overtakes: it can take seconds)
-                page.wait_for_function(f"() => ({IMAGE_SHOWN_JS})({IMAGE_NODE!r})",
-                                       timeout=60000)
-                ARTIFACTS.mkdir(exist_ok=True)
-                page.screenshot(path=str(ARTIFACTS / "browser_click.png"))
+                page_probe.install(page, IMAGE_NODE)
+                view = wait_until(lambda: next(iter(app.views.all()), None), 30, "the page")
+                page.wait_for_function("() => window.__hvfcProbe.changes > 0", timeout=60000)
+                yield app, browser, page, view
             finally:
                 context.close()  # before server.stop(), else stop() blocks ~6 s
                 browser.close()
     finally:
         app.stop()
-    assert error() < 2.0
-    assert (ARTIFACTS / "browser_click.png").stat().st_size > 10000
+
+
+def tip_error(app, pixel) -> float:
+    return float(np.linalg.norm(app.runner.latest().snapshot.p_true - pixel))
+
+
+def settle(app, seconds=60):
+    """Wait for the tip to rest on its target pixel."""
+    wait_until(lambda: tip_error(app, app.runner.latest().snapshot.p_d) < 0.5, seconds,
+               "the tip to settle on its target")
+
+
+def shown_since(page, reading) -> int:
+    return page_probe.read(page)["changes"] - reading["changes"]
+
+
+def test_a_click_in_camera_view_moves_the_tip_to_that_pixel(session):
+    app, _browser, page, view = session
+    settle(app)
+    page.get_by_role("button", name=CAMERA_VIEW_LABEL).click()
+    wait_until(lambda: view.mode == "camera", 10, "the camera view")
+    r0 = page_probe.read(page)
+    page.wait_for_function(f"() => window.__hvfcProbe.changes > {r0['changes'] + 2}",
+                           timeout=60000)  # the camera image is shown, and changing
+    left, top, width, height = page.evaluate(CANVAS_RECT_JS)
+    box = Letterbox.fit(640, 480, width / height)
+    assert box == view.letterbox
+    p0 = app.runner.latest().snapshot.p_true
+    u, v = float(np.round(p0[0] - 22.0)), float(np.round(p0[1] + 14.0))
+    x, y = box.screen_from_pixel(u, v)
+    page.mouse.click(left + x * width, top + y * height)
+    wait_until(lambda: app.loop.ellipse is None
+               and np.linalg.norm(app.loop.p_d_fixed - [u, v]) < 1.0, 10,
+               "p_d at the clicked pixel")
+    assert np.linalg.norm(app.loop.p_d_fixed - [u, v]) < 1.0
+    assert tip_error(app, [u, v]) > 20.0
+    wait_until(lambda: tip_error(app, [u, v]) < 2.0, 60, "the tip to reach the pixel")
+    time.sleep(1.0)  # and it stays there
+    assert tip_error(app, [u, v]) < 2.0
+    ARTIFACTS.mkdir(exist_ok=True)
+    page.screenshot(path=str(ARTIFACTS / "browser_camera_view.png"))
+    # the letterbox is not the image: a click there is refused, and this page is told
+    if box.left > 4:
+        n = len(app.refused)
+        page.mouse.click(left + 2, top + height / 2)
+        wait_until(lambda: len(app.refused) > n, 10, "the refusal")
+        assert "letterbox" in app.refused[-1]
+        page.get_by_text("letterbox").first.wait_for(timeout=10000)  # the notification
+    page.get_by_role("button", name=ORBIT_VIEW_LABEL).click()
+    wait_until(lambda: view.mode == "orbit", 10, "the 3D view")
+
+
+def test_a_click_on_the_surface_in_3d_moves_the_tip_to_its_projection(session):
+    app, _browser, page, view = session
+    assert view.mode == "orbit"
+    settle(app)
+    cam, surf = app.loop.camera, app.scenario.scene.surface
+    p0 = app.runner.latest().snapshot.p_true
+    point = cam.ray_plane_intersection(p0 + [25.0, -12.0], np.array(surf.point), surf.normal)
+    target = cam.project(point)[:2]  # the clicked point's projection
+    x, y = page.evaluate(WORLD_TO_SCREEN_JS, [float(c) for c in point])
+    page.mouse.click(x, y)
+    wait_until(lambda: app.loop.ellipse is None
+               and np.linalg.norm(app.loop.p_d_fixed - target) < 3.0, 10,
+               "p_d near the clicked point's projection")
+    wait_until(lambda: tip_error(app, target) < 3.0, 60, "the tip to reach it")
+    time.sleep(1.0)
+    assert tip_error(app, target) < 3.0
+    page.screenshot(path=str(ARTIFACTS / "browser_surface_click.png"))
+
+
+def test_the_picture_in_picture_image_takes_a_click_after_orbiting(session):
+    app, _browser, page, view = session
+    assert view.mode == "orbit"
+    before = view.panel.center.copy()
+    left, top, width, height = page.evaluate(CANVAS_RECT_JS)
+    page.mouse.move(left + 0.55 * width, top + 0.3 * height)  # orbit: drag across the scene
+    page.mouse.down()
+    for k in range(1, 11):
+        page.mouse.move(left + (0.55 + 0.02 * k) * width, top + (0.3 + 0.005 * k) * height)
+    page.mouse.up()
+    wait_until(lambda: np.linalg.norm(view.panel.center - before) > 0.05, 10,
+               "the panel to follow the orbit")
+
+    def page_has_the_panel():  # where the server put it, and no newer move on the way
+        shown = np.array(page.evaluate(NODE_POSITION_JS, IMAGE_NODE))
+        return np.linalg.norm(shown - view.panel.center) < 1e-4
+
+    wait_until(page_has_the_panel, 10, "the page to show the panel where the server put it")
+    time.sleep(0.5)
+    assert page_has_the_panel()
+    for u, v in ((150.0, 340.0), (470.0, 120.0)):
+        x, y = page.evaluate(IMAGE_POINT_JS, [IMAGE_NODE, u, v, 640, 480])
+        assert left < x < left + width and top < y < top + height
+        page.mouse.click(x, y)
+        wait_until(lambda u=u, v=v: np.linalg.norm(app.loop.p_d_fixed - [u, v]) < 2.0, 10,
+                   "p_d at the clicked pixel of the panel")
+    page.screenshot(path=str(ARTIFACTS / "browser_orbited.png"))
+
+
+@pytest.mark.parametrize("mode", ["orbit", "camera"])
+def test_the_camera_image_the_page_shows_changes_often(session, mode):
+    """Measured in the page, while the tip follows the ellipse: how often the frame drawn
+    shows a camera image other than the last one."""
+    app, _browser, page, view = session
+    app.runner.submit(start_ellipse)
+    if mode == "camera":
+        page.get_by_role("button", name=CAMERA_VIEW_LABEL).click()
+        wait_until(lambda: view.mode == "camera", 10, "the camera view")
+    time.sleep(3.0)
+    r0, s0, w0 = page_probe.read(page), app.runner.latest().snapshot.t, time.perf_counter()
+    time.sleep(8.0)
+    r1, s1, w1 = page_probe.read(page), app.runner.latest().snapshot.t, time.perf_counter()
+    rates = page_probe.rates(r0, r1)
+    load = page_probe.load_average()
+    rtf = (s1 - s0) / (w1 - w0)
+    if mode == "camera":
+        page.get_by_role("button", name=ORBIT_VIEW_LABEL).click()
+        wait_until(lambda: view.mode == "orbit", 10, "the 3D view")
+    app.runner.submit(lambda loop: setattr(loop, "ellipse", None))
+    assert rates["changes"] >= SHOWN_PER_SECOND_FLOOR, (
+        f"{mode} view: {rates['changes']:.1f} images shown a second (page drew "
+        f"{rates['frames']:.1f} frames a second, real-time factor {rtf:.3f}, "
+        f"load average {load:.2f})")
+
+
+def test_the_page_is_usable_at_1280x720(session):
+    """Status, camera image and controls in view without scrolling; the plots fold."""
+    app, browser, _page, _view = session
+    context = browser.new_context(viewport={"width": 1280, "height": 720})
+    try:
+        page = context.new_page()
+        page.goto(f"http://127.0.0.1:{app.port}")
+        page_probe.install(page, IMAGE_NODE)
+        page.wait_for_function("() => window.__hvfcProbe.changes > 0", timeout=60000)
+        page.get_by_text("real-time factor").first.wait_for(timeout=30000)
+
+        def in_view(locator):
+            b = locator.bounding_box()
+            return b is not None and b["y"] >= 0 and b["y"] + b["height"] <= 720 \
+                and b["x"] >= 0 and b["x"] + b["width"] <= 1280
+
+        for what in (page.get_by_text("real-time factor").first,
+                     page.get_by_text("zeta, the camera's line of sight").first,
+                     page.get_by_role("button", name=CAMERA_VIEW_LABEL),
+                     page.get_by_role("button", name="pause"),
+                     page.get_by_role("button", name="reset")):
+            assert in_view(what), what
+        # the picture-in-picture image, corner to corner, inside the canvas and the window
+        left, top, width, height = page.evaluate(CANVAS_RECT_JS)
+        for u, v in ((0.0, 0.0), (639.0, 479.0)):
+            x, y = page.evaluate(IMAGE_POINT_JS, [IMAGE_NODE, u, v, 640, 480])
+            assert 0 <= x <= min(1280, left + width) and 0 <= y <= min(720, top + height)
+        # the plots fold: their folder closes and opens
+        plots = page.get_by_text("Plots", exact=True).first
+        plots.click()
+        page.wait_for_timeout(500)
+        assert not page.get_by_text("pixel error [px]").first.is_visible()
+        page.screenshot(path=str(ARTIFACTS / "browser_1280x720.png"))
+    finally:
+        context.close()
+    assert math.isfinite(app.runner.latest().rtf)

@@ -20,6 +20,9 @@ client (``viser/client/src/WebsocketClientWorker.ts``):
   placeholders that point into the trailing buffers; they are decoded here to *flat*
   numpy arrays (as in the browser, which builds flat typed arrays). ``bytes`` fields
   (e.g. JPEG/PNG image data) are plain msgpack bin values.
+* Like the browser, the client answers the server's ``LocalStorageGetItemRequestMessage``
+  (here always "no such key"), so a server that paces its stream on these round trips
+  keeps streaming to it (``answer_storage=False`` to stay silent, as a stuck page would).
 * Client -> server messages are plain ``msgpack.encode(message)``: no header, no
   compression, one websocket binary frame per message. A message is a map of the message
   dataclass's fields plus ``"type": <class name>``.  The server decodes it with
@@ -34,6 +37,7 @@ Usage::
         client.send_gui_value("Gain", 3.0)         # as a browser slider would
         client.click_button("Reset")
         client.click_scene_node("/cam/img", (0, 0, 1), (0, 0, -1))
+        client.click_scene((0, 0, 1), (0, 0, -1), screen_pos=(0.5, 0.5))  # scene.on_click
         client.drag_transform_controls("/tc", [(0.1, 0, 0), (0.2, 0, 0)])
         mark = client.mark()
         ...                                        # change something on the server
@@ -208,6 +212,7 @@ class ViserTestClient:
         *,
         camera: dict[str, Any] | None = None,
         wait_for_replay: bool = True,
+        answer_storage: bool = True,
     ) -> None:
         self.url = f"ws://{host}:{port}"
         self.timeout = timeout
@@ -217,6 +222,7 @@ class ViserTestClient:
         self._receive_error: BaseException | None = None
         self._closed_info: str | None = None  # set once the connection is gone
         self._closing = False
+        self._answer_storage = answer_storage
         self._decompressor = zstandard.ZstdDecompressor()
         # Reduced state (updated by the receiver thread, under self._cond).
         self._gui: dict[str, Message] = {}  # uuid -> create message with updates applied
@@ -301,6 +307,10 @@ class ViserTestClient:
                         self._log.append(m)
                         self._apply(m)
                     self._cond.notify_all()
+                if self._answer_storage:
+                    for m in messages:
+                        if m.get("type") == "LocalStorageGetItemRequestMessage":
+                            self._answer_storage_request(m)
         except BaseException as e:  # pragma: no cover - defensive
             with self._cond:
                 self._receive_error = self._receive_error or e
@@ -312,6 +322,13 @@ class ViserTestClient:
                     else f"closed by the server (code={code}, reason={reason!r})"
                 )
                 self._cond.notify_all()
+
+    def _answer_storage_request(self, m: Message) -> None:
+        try:
+            self.send_message("LocalStorageGetItemResponseMessage", value=None, error=None,
+                              request_uuid=m["request_uuid"])
+        except (ConnectionError, ConnectionClosed):
+            pass
 
     def _apply(self, m: Message) -> None:
         """Reduce one received message into the GUI / scene mirrors."""
@@ -592,6 +609,26 @@ class ViserTestClient:
             screen_pos=_vec(screen_pos, 2, "screen_pos"),
             modifier=modifier,
             owner=node.get("owner", ""),
+        )
+
+    def click_scene(
+        self,
+        ray_origin: Sequence[float],
+        ray_direction: Sequence[float],
+        *,
+        screen_pos: Sequence[float] = (0.5, 0.5),
+        modifier: str | None = None,
+    ) -> None:
+        """A click in the canvas, as the browser reports it to the server's scene-level
+        ``on_click`` callbacks: ScenePointerMessage with the world-frame ray and the
+        normalized OpenCV screen position (0..1 across the canvas)."""
+        self.send_message(
+            "ScenePointerMessage",
+            event_type="click",
+            ray_origin=_vec(ray_origin, 3, "ray_origin"),
+            ray_direction=_vec(ray_direction, 3, "ray_direction"),
+            screen_pos=[_vec(screen_pos, 2, "screen_pos")],
+            modifier=modifier,
         )
 
     def _transform_controls_owner(self, name: str) -> str:

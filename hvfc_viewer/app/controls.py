@@ -1,6 +1,8 @@
-"""The page's controls: the status line, the run controls (law, target mode, pause, resume,
-reset, the gizmo's link) and the gain sliders. Each callback validates its input and queues
-a command for the loop; a refused input is reported through `refuse` and changes nothing.
+"""The page's controls: the status line and the legend, the run controls (law, target mode,
+pause, resume, reset, the gizmo's link) and the gain sliders. Each callback validates its
+input and queues a command for the loop. Every target request, from any click, goes through
+`request_target`; every refused input through `refuse`, which records the reason, shows it
+in the status line and tells the browser that made the input (a notification to it alone).
 """
 
 from __future__ import annotations
@@ -19,6 +21,20 @@ from .realtime import Published, RealtimeRunner
 
 GRAZING = 0.5  # |zeta . n| below this: force control degrades (Remark 2)
 GRAB_LINKS = tuple(f"panda_link{i}" for i in range(1, 8))
+REFUSED_KEPT = 50  # refused inputs remembered (newest last)
+LEGEND = (
+    "<span style='color:#3c8cff'>**blue line**</span> zeta, the camera's line of sight "
+    "to the tip (the force loop's axis) &nbsp; "
+    "<span style='color:#ff7800'>**orange arrow**</span> F_e, the contact force &nbsp; "
+    "<span style='color:#c800c8'>**magenta arrow**</span> the push from the gizmo &nbsp; "
+    "<span style='color:#d4b000'>**yellow cross**</span> the target pixel p_d (a ball on "
+    "the surface in 3D) &nbsp; <span style='color:#1fa01f'>**green circle**</span> the "
+    "detected marker. Click the camera image or the surface to set p_d."
+)
+# A refusal's reason answers "why did my click do nothing?"; the admission of a target
+# pixel (is its camera ray on the surface, at a point the tool can reach) is a callable
+# (u, v) -> reason or None, set on `Controls.admission`.
+Admission = Callable[[float, float], "str | None"]
 
 
 def set_target_pixel(loop: Loop, u: float, v: float) -> None:
@@ -50,10 +66,15 @@ class Controls:
     """The GUI panel. `on_reset` runs (on viser's event loop) when the user resets."""
 
     def __init__(self, gui: viser.GuiApi, loop: Loop, runner: RealtimeRunner,
-                 refuse: Callable[[str], None], on_reset: Callable[[], None]) -> None:
-        self.loop, self.runner, self.refuse, self._on_reset_hook = loop, runner, refuse, on_reset
+                 on_reset: Callable[[], None]) -> None:
+        self.loop, self.runner, self._on_reset_hook = loop, runner, on_reset
+        self.refused: list[str] = []  # inputs refused, with the reason (newest last)
+        self.admission: Admission | None = None
         g = loop.gains
         self.status = gui.add_markdown("starting...")
+        self.legend = gui.add_markdown(LEGEND)
+        # room for each browser's own view controls, between the legend and the rest
+        self.view_order = self.legend.order + 0.5
         with gui.add_folder("Run"):
             self.law = gui.add_dropdown("law", ("hvfc", "pvfc"), initial_value=loop.law_name)
             self.mode = gui.add_dropdown("target", ("click", "ellipse"),
@@ -62,7 +83,7 @@ class Controls:
             self._resume = gui.add_button("resume")
             self._reset = gui.add_button("reset")
             self.link = gui.add_dropdown("gizmo link", GRAB_LINKS, initial_value="panda_link5")
-        with gui.add_folder("Gains"):
+        with gui.add_folder("Gains", expand_by_default=False):
             self.sliders = {
                 "K_s": gui.add_slider("K_s", 1e-5, 2e-3, 1e-5, float(g.K_s[0])),
                 "K_v": gui.add_slider("K_v", 1.0, 100.0, 0.5, float(g.K_v[0])),
@@ -83,22 +104,58 @@ class Controls:
         for name, slider in self.sliders.items():
             slider.on_update(functools.partial(self._on_slider, name))
 
+    # -- refusals and targets -------------------------------------------------------------
+    def refuse(self, reason: str, client: viser.ClientHandle | None = None) -> None:
+        """Record a refused input, show it in the status line (at its next refresh) and, if
+        a browser made it, tell that browser alone."""
+        self.refused.append(reason)
+        del self.refused[:-REFUSED_KEPT]
+        if client is not None:
+            try:
+                client.add_notification("Refused", reason, color="red",
+                                        auto_close_seconds=6.0)
+            except Exception:  # the browser has gone; the reason stays recorded
+                pass
+
+    def request_target(self, u: float, v: float,
+                       client: viser.ClientHandle | None = None) -> bool:
+        """Queue p_d = (u, v) [px] if it is a pixel of the image that target admission
+        accepts, and show the click mode; otherwise refuse it, saying why. Every target
+        request of the page (image, camera view, surface) comes here."""
+        W, H = self.loop.camera.width, self.loop.camera.height
+        try:
+            u, v = float(u), float(v)
+        except (TypeError, ValueError):
+            self.refuse(f"target: ({u!r}, {v!r}) is not a pixel", client)
+            return False
+        if not (math.isfinite(u) and math.isfinite(v)):
+            self.refuse(f"target: ({u}, {v}) is not a finite pixel", client)
+            return False
+        if not (0.0 <= u <= W - 1 and 0.0 <= v <= H - 1):
+            self.refuse(f"target: pixel ({u:.1f}, {v:.1f}) is outside the {W}x{H} image",
+                        client)
+            return False
+        if self.admission is not None:
+            reason = self.admission(u, v)
+            if reason:
+                self.refuse(f"target ({u:.1f}, {v:.1f}) px: {reason}", client)
+                return False
+        self.runner.submit(lambda loop: set_target_pixel(loop, u, v))
+        if self.mode.value != "click":
+            self.mode.value = "click"
+        return True
+
     # -- callbacks: validate, then queue a command ----------------------------------------
     async def _on_pause(self, paused: bool, _event=None) -> None:
         self.runner.set_paused(paused)
 
-    def set_target(self, u: float, v: float) -> None:
-        """Queue p_d = (u, v) and show the click mode."""
-        self.runner.submit(lambda loop: set_target_pixel(loop, u, v))
-        if self.mode.value != "click":
-            self.mode.value = "click"
-
-    async def _on_slider(self, name: str, _event=None) -> None:
+    async def _on_slider(self, name: str, event=None) -> None:
         slider = self.sliders[name]
         value = slider.value
+        client = getattr(event, "client", None)
         if (isinstance(value, bool) or not isinstance(value, (int, float))
                 or not math.isfinite(value) or value <= 0):
-            self.refuse(f"{name}: {value!r} is not a positive finite number")
+            self.refuse(f"{name}: {value!r} is not a positive finite number", client)
             slider.value = self._current_value(name)
             return
         value = float(value)
@@ -128,10 +185,10 @@ class Controls:
             return float(g.k_f)
         return float(getattr(g, name)[0])
 
-    async def _on_law(self, _event=None) -> None:
+    async def _on_law(self, event=None) -> None:
         law = self.law.value
         if law not in ("hvfc", "pvfc"):
-            self.refuse(f"law: {law!r}")
+            self.refuse(f"law: {law!r}", getattr(event, "client", None))
             return
         self.runner.submit(lambda loop: setattr(loop, "law_name", law))
 
@@ -145,20 +202,21 @@ class Controls:
         self._on_reset_hook()
         self.runner.reset()
 
-    async def _on_link(self, _event=None) -> None:
+    async def _on_link(self, event=None) -> None:
         link = self.link.value
         if link not in GRAB_LINKS:
-            self.refuse(f"gizmo link: {link!r}")
+            self.refuse(f"gizmo link: {link!r}", getattr(event, "client", None))
             return
         self.runner.select_link(link)
 
     # -- the status line -----------------------------------------------------------------
-    def show_status(self, pub: Published, refused: list[str], surface_normal) -> None:
+    def show_status(self, pub: Published, surface_normal) -> None:
+        refused = self.refused
         s = pub.snapshot
         zn = abs(float(s.zeta @ surface_normal))
         lines = [
             f"**t** {s.t:7.2f} s &nbsp; **real-time factor** {pub.rtf:4.2f}"
-            + (" &nbsp; **slower than real time**" if pub.behind else "")
+            + (" &nbsp; **slower than real time**" if pub.behind and not pub.paused else "")
             + (" &nbsp; **paused**" if pub.paused else ""),
             f"**pixel error** {np.linalg.norm(s.p_true - s.p_d):6.2f} px &nbsp; "
             f"**\\|F_e\\|** {np.linalg.norm(s.F_e):5.2f} N (f_d {s.f_d:.1f}) &nbsp; "
@@ -168,8 +226,10 @@ class Controls:
             f"\\|zeta.n\\| {zn:.2f}",
         ]
         if zn < GRAZING:
-            lines.append("**Warning:** the surface normal is nearly perpendicular to the "
-                         "line of sight; force control degrades here (Remark 2).")
+            lines.append(f"**Warning (Remark 2):** the line of sight grazes the surface "
+                         f"(\\|zeta.n\\| = {zn:.2f} < {GRAZING}): the force loop acts along "
+                         f"zeta, nearly tangent to it, so the contact force is barely "
+                         f"controlled and contact can flutter or be lost.")
         if refused:
             lines.append(f"last refused input: {refused[-1]}")
         self.status.content = "  \n".join(lines)

@@ -1,6 +1,8 @@
-"""The 3D scene of the page: a mirror of the simulation (robot, surface, camera, target, the
-F_e arrow, the line of sight zeta, the push), the clickable camera-image panel and the
-nullspace gizmo. It draws what the loop published; it never reads the plant's MjData.
+"""The 3D scene of the page, shared by every browser: a mirror of the simulation (robot,
+surface, camera, target, the F_e arrow, the line of sight zeta, the push) and the nullspace
+gizmo; the 2D overlays of the camera image; where a click ray meets the surface. It draws
+what the loop published; it never reads the plant's MjData. (The camera image itself is
+each browser's own: `views`.)
 """
 
 from __future__ import annotations
@@ -10,41 +12,29 @@ import math
 
 import cv2
 import numpy as np
+import trimesh
 import viser
 
 from ..rig.camera import PinholeCamera
 from ..rig.meshes import load_visual_meshes
 from ..rig.plant import Plant
+from ..rig.scene import SurfaceConfig
 from ..rig.world import FINGERS, VISUAL_LINKS
 from ..sim.scenario import Scenario
 from .realtime import Published
 
-IMAGE_NODE = "/camera_image"
 VIEW_POSITION = np.array([1.25, -1.75, 1.25])  # [m] the page's initial viewpoint
 VIEW_LOOK_AT = np.array([0.15, 0.20, 0.50])
-IMAGE_WIDTH_M = 0.96  # [m] size of the camera-image panel in the 3D scene
 FORCE_ARROW_SCALE = 0.015  # [m/N]
 PATH_FRAMES = 90  # published frames of the tip's pixel path drawn on the image
-# Shadow maps are the costliest part of drawing the page with software WebGL (a browser
-# on this machine shares its two cores with the simulation): none.
+# A browser without a GPU draws the page with software WebGL, on cores it shares with the
+# simulation: every part of a frame counts (benchmarks/bench_page.py). No shadows (their
+# maps cost more than anything else), and the robot as one mesh per link (each draw call
+# has a fixed cost), decimated for the page further than for the camera's renderer.
 NO_SHADOWS = dict(cast_shadow=False, receive_shadow=False)
-
-
-def _panel_pose() -> tuple[np.ndarray, np.ndarray]:
-    """The camera-image panel faces the initial viewpoint, left of and above the robot.
-
-    Its axes: x = image right, y = image down, z = away from the viewer (viser draws the
-    image readable when looked at along its +z, like a camera through its own image).
-    """
-    f = VIEW_LOOK_AT - VIEW_POSITION
-    f /= np.linalg.norm(f)
-    x = np.cross(f, [0.0, 0.0, 1.0])
-    x /= np.linalg.norm(x)
-    y = np.cross(f, x)
-    return VIEW_LOOK_AT - 0.85 * x - 0.45 * y - 0.10 * f, np.column_stack([x, y, f])
-
-
-IMAGE_CENTER, IMAGE_R = _panel_pose()
+PAGE_MESH_FRACTION = 0.03  # share of the visual meshes' triangles the page draws (~5.8k)
+PAGE_MESH_MIN_FACES = 60  # per sub-mesh, so that the thin dark rings survive
+FLOOR_SIZE, FLOOR_CELL = 3.0, 0.25  # [m] the floor's grid lines
 
 
 def mat_to_wxyz(R: np.ndarray) -> np.ndarray:
@@ -56,49 +46,50 @@ def mat_to_wxyz(R: np.ndarray) -> np.ndarray:
     return q
 
 
-class ImagePanel:
-    """Where the camera image sits in the 3D scene, and pixel <-> world for clicks."""
+def surface_hit(surface: SurfaceConfig, origin, direction) -> tuple[np.ndarray | None, str]:
+    """Where a click ray (world origin [m], direction) meets the top face of the surface
+    slab (the rectangle `surface.size` around `surface.point`), or (None, why not)."""
+    o, d = np.asarray(origin, float), np.asarray(direction, float)
+    if o.shape != (3,) or d.shape != (3,) or not (np.all(np.isfinite(o))
+                                                   and np.all(np.isfinite(d))):
+        return None, "the click ray is not a finite 3D ray"
+    n, R, p0 = surface.normal, surface.rotation, np.array(surface.point)
+    denom = float(d @ n)
+    if denom >= -1e-9:  # parallel to the face, or looking at it from below
+        return None, "the click does not reach the surface's top face"
+    s = float((p0 - o) @ n) / denom
+    if s <= 0.0:
+        return None, "the surface is behind the viewer"
+    hit = o + s * d
+    x, y, _ = R.T @ (hit - p0)
+    if abs(x) > 0.5 * surface.size[0] or abs(y) > 0.5 * surface.size[1]:
+        return None, "the click is not on the surface"
+    return hit, ""
 
-    def __init__(self, width_px: int, height_px: int) -> None:
-        self.W, self.H = width_px, height_px
-        self.render_width = IMAGE_WIDTH_M
-        self.render_height = IMAGE_WIDTH_M * height_px / width_px
-        self.center, self.R = IMAGE_CENTER, IMAGE_R
 
-    def pixel_from_ray(self, origin, direction) -> np.ndarray | None:
-        """Pixel (u, v) where a click ray meets the image, or None if it misses it."""
-        o, d = np.asarray(origin, float), np.asarray(direction, float)
-        if o.shape != (3,) or d.shape != (3,) or not (np.all(np.isfinite(o))
-                                                       and np.all(np.isfinite(d))):
-            return None
-        n = self.R[:, 2]
-        denom = float(d @ n)
-        if abs(denom) < 1e-12:
-            return None
-        s = float((self.center - o) @ n) / denom
-        if s <= 0:
-            return None
-        local = self.R.T @ (o + s * d - self.center)
-        # viser draws the image over [-w/2, w/2] x [-h/2, h/2], v growing along local +y;
-        # pixel-index coordinates put the centre of pixel 0 half a pixel in.
-        u = (local[0] / self.render_width + 0.5) * self.W - 0.5
-        v = (local[1] / self.render_height + 0.5) * self.H - 0.5
-        if not (-0.5 <= u <= self.W - 0.5 and -0.5 <= v <= self.H - 0.5):
-            return None
-        return np.array([min(max(u, 0.0), self.W - 1.0), min(max(v, 0.0), self.H - 1.0)])
+def floor_lines(size: float, cell: float, center_xy) -> np.ndarray:
+    """(N, 2, 3) segments [m] of a square grid on the floor (z = 0) around `center_xy`."""
+    n = int(round(size / cell))
+    ticks = (np.arange(n + 1) * cell - 0.5 * size)
+    cx, cy = center_xy
+    lo, hi = -0.5 * size, 0.5 * size
+    along_y = [[(cx + t, cy + lo, 0.0), (cx + t, cy + hi, 0.0)] for t in ticks]
+    along_x = [[(cx + lo, cy + t, 0.0), (cx + hi, cy + t, 0.0)] for t in ticks]
+    return np.array(along_y + along_x)
 
-    def ray_through_pixel(self, u: float, v: float,
-                          distance: float = 1.5) -> tuple[np.ndarray, np.ndarray]:
-        """A viewer's click ray (origin, unit direction) through pixel (u, v), from
-        `distance` in front of the panel: what a browser sends for that click."""
-        origin = self.center - distance * self.R[:, 2]
-        d = self.world_from_pixel(u, v) - origin
-        return origin, d / np.linalg.norm(d)
 
-    def world_from_pixel(self, u: float, v: float) -> np.ndarray:
-        local = np.array([((u + 0.5) / self.W - 0.5) * self.render_width,
-                          ((v + 0.5) / self.H - 0.5) * self.render_height, 0.0])
-        return self.center + self.R @ local
+def link_mesh(parts, yaw: float) -> trimesh.Trimesh:
+    """One link's coloured sub-meshes as one mesh with vertex colours (one draw call),
+    turned by `yaw` [rad] about the link's z (the right finger)."""
+    Rz = np.array([[math.cos(yaw), -math.sin(yaw), 0.0],
+                   [math.sin(yaw), math.cos(yaw), 0.0], [0.0, 0.0, 1.0]])
+    meshes = []
+    for vm in parts:
+        mesh = trimesh.Trimesh(vm.vertices @ Rz.T, vm.faces, process=False)
+        rgba = np.array([round(255 * c) for c in vm.rgba], np.uint8)
+        mesh.visual.vertex_colors = np.tile(rgba, (len(vm.vertices), 1))
+        meshes.append(mesh)
+    return trimesh.util.concatenate(meshes)
 
 
 def draw_overlays(image: np.ndarray, p_meas, p_d, path) -> np.ndarray:
@@ -124,16 +115,19 @@ class SceneMirror:
     def __init__(self, server: viser.ViserServer, scenario: Scenario, plant: Plant,
                  camera: PinholeCamera) -> None:
         self.server, self.scenario, self.camera = server, scenario, camera
-        self.panel = ImagePanel(camera.width, camera.height)
         self.path: collections.deque = collections.deque(maxlen=PATH_FRAMES)
-        self.images_sent = 0
         scene = server.scene
-        scene.add_grid("/floor", width=3.0, height=3.0, cell_size=0.25, plane="xy",
-                       position=(0.3, 0.0, 0.0))
+        # The default lights' shadow maps cost more than anything else in a frame drawn with
+        # software WebGL, and nothing here casts a shadow.
+        scene.configure_default_lights(enabled=True, cast_shadow=False)
+        # the floor as grid lines (thin quads) rather than viser's grid, a shaded plane
+        scene.add_line_segments("/floor", floor_lines(FLOOR_SIZE, FLOOR_CELL, (0.3, 0.0)),
+                                colors=(190, 190, 190), thickness=1.0,
+                                thickness_units="screen")
         m = plant.model
         self._body_ids: dict[str, int] = {}
         self._body_frames: dict[str, viser.FrameHandle] = {}
-        meshes = load_visual_meshes()
+        meshes = load_visual_meshes(PAGE_MESH_FRACTION, PAGE_MESH_MIN_FACES)
         placements = [(body, key, 0.0) for key, body in VISUAL_LINKS.items()]
         placements += [(body, "finger", yaw) for body, yaw in FINGERS.items()]
         for body, key, yaw in placements:
@@ -141,13 +135,8 @@ class SceneMirror:
             self._body_ids[body] = bid
             frame = scene.add_frame(f"/robot/{body}", show_axes=False)
             self._body_frames[body] = frame
-            Rz = np.array([[math.cos(yaw), -math.sin(yaw), 0.0],
-                           [math.sin(yaw), math.cos(yaw), 0.0], [0.0, 0.0, 1.0]])
-            for vm in meshes[key]:
-                rgb = tuple(int(255 * c) for c in vm.rgba[:3])
-                scene.add_mesh_simple(f"/robot/{body}/{vm.name}", vm.vertices @ Rz.T,
-                                      vm.faces, color=rgb, flat_shading=False,
-                                      **NO_SHADOWS)
+            scene.add_mesh_trimesh(f"/robot/{body}/mesh", link_mesh(meshes[key], yaw),
+                                   **NO_SHADOWS)
         surf = scenario.scene.surface
         R_s = surf.rotation
         scene.add_box("/surface", color=(150, 160, 140), **NO_SHADOWS,
@@ -170,12 +159,6 @@ class SceneMirror:
         self._push = scene.add_arrows("/push", points=np.zeros((1, 2, 3)),
                                       colors=(200, 0, 200), shaft_radius=0.004,
                                       head_radius=0.01, head_length=0.02, visible=False)
-        blank = np.zeros((camera.height, camera.width, 3), np.uint8)
-        self.image = scene.add_image(IMAGE_NODE, blank, self.panel.render_width,
-                                     self.panel.render_height, format="jpeg",
-                                     jpeg_quality=85, position=self.panel.center,
-                                     wxyz=mat_to_wxyz(self.panel.R), cast_shadow=False,
-                                     receive_shadow=False)
         grab = plant.data.xipos[m.body("panda_link5").id].copy()
         self.gizmo = scene.add_transform_controls("/gizmo", scale=0.15,
                                                   disable_rotations=True, position=grab)
@@ -207,6 +190,11 @@ class SceneMirror:
             if push and pub.grab_point is not None:
                 self._push.points = np.array([[pub.grab_point,
                                                pub.grab_point + 0.01 * pub.spring_force]])
-        if pub.image is not None:
-            self.image.image = draw_overlays(pub.image, s.p_meas, s.p_d, self.path)
-            self.images_sent += 1
+
+    def camera_frame(self, pub: Published) -> np.ndarray | None:
+        """The published camera frame with its 2D overlays (detection, p_d, the tip's recent
+        pixel path), or None before the first frame."""
+        s = pub.snapshot
+        if pub.image is None:
+            return None
+        return draw_overlays(pub.image, s.p_meas, s.p_d, self.path)

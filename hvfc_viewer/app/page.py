@@ -1,15 +1,18 @@
-"""The browser teleoperation page (viser): the scene mirror with the clickable camera
-image and the nullspace gizmo (`mirror`), the controls and status (`controls`), the live
-plots (`plots`).
+"""The browser teleoperation page (viser): the shared 3D scene and the nullspace gizmo
+(`mirror`), each browser's camera image, picture-in-picture or camera view (`views`), the
+controls, status and legend (`controls`), the live plots (`plots`).
 
 Threads: the `RealtimeRunner` thread owns the simulation; the page's callbacks (viser's
 event loop) only validate input and queue commands; a publisher thread turns the
-runner's latest `Published` record into scene and GUI updates at about 30 Hz. Every
-browser connected sees the same simulation and any of them can steer it.
+runner's latest `Published` record into scene and GUI updates at about 30 Hz and hands
+each new camera frame to every browser's image stream (`views`), which sends it when that
+browser has taken the previous one. Every browser connected sees the same simulation and
+any of them can steer it; a click's refusal is told to the browser that clicked.
 """
 
 from __future__ import annotations
 
+import math
 import threading
 import time
 
@@ -20,9 +23,10 @@ from ..rig.plant import Plant
 from ..sim.loop import Loop
 from ..sim.scenario import Scenario, load_scenario
 from .controls import Controls
-from .mirror import IMAGE_NODE, SceneMirror
+from .mirror import SceneMirror, surface_hit
 from .plots import Plots
 from .realtime import RealtimeRunner
+from .views import IMAGE_NODE, Views
 
 __all__ = ["IMAGE_NODE", "App", "serve"]
 
@@ -40,21 +44,28 @@ class App:
         self.runner = RealtimeRunner(self.loop, realtime=realtime)
         self.server = viser.ViserServer(host=host, port=port, verbose=False)
         self.port = self.server.get_port()
-        self.refused: list[str] = []  # inputs refused, with the reason (newest last)
         self._stop = threading.Event()
         self._publisher: threading.Thread | None = None
         self._dragging = False
         self.mirror = SceneMirror(self.server, self.scenario, plant, self.loop.camera)
-        self.panel = self.mirror.panel
-        self.controls = Controls(self.server.gui, self.loop, self.runner, self.refuse,
+        self.controls = Controls(self.server.gui, self.loop, self.runner,
                                  on_reset=self._on_reset)
         self.plots = Plots(self.server.gui)
-        self.mirror.image.on_click(self._on_image_click)
+        self.views = Views(self.server, self.loop.camera,
+                           math.radians(self.scenario.scene.camera.fovy_deg),
+                           gui_order=self.controls.view_order)
+        self.server.scene.on_click()(self._on_scene_click)
         self.mirror.gizmo.on_update(self._on_drag)  # event.phase: "start", "update", "end"
 
     @property
+    def refused(self) -> list[str]:
+        """Inputs refused, with the reason (newest last)."""
+        return self.controls.refused
+
+    @property
     def images_sent(self) -> int:
-        return self.mirror.images_sent
+        """Camera frames sent, summed over the browsers."""
+        return sum(v.images_sent for v in self.views.all())
 
     # -- life cycle ----------------------------------------------------------------------
     def start(self) -> App:
@@ -69,20 +80,39 @@ class App:
         if self._publisher is not None:
             self._publisher.join(5.0)
             self._publisher = None
+        self.views.close()
         self.runner.stop()
         self.server.stop()
 
-    def refuse(self, reason: str) -> None:
-        self.refused.append(reason)
-        del self.refused[:-50]
+    def refuse(self, reason: str, client: viser.ClientHandle | None = None) -> None:
+        self.controls.refuse(reason, client)
 
     # -- the scene's inputs --------------------------------------------------------------
-    async def _on_image_click(self, event) -> None:
-        px = self.panel.pixel_from_ray(event.ray_origin, event.ray_direction)
-        if px is None:
-            self.refuse("click off the camera image")
+    async def _on_scene_click(self, event) -> None:
+        """A click anywhere in a browser's canvas: on its camera view's image, on its
+        picture-in-picture image, or on the surface in its orbit view; each sets p_d."""
+        client = event.client
+        view = self.views.get(event.client_id)
+        if view is None:
+            self.refuse("click from a browser that is not connected any more")
             return
-        self.controls.set_target(float(px[0]), float(px[1]))
+        px, where = view.pixel_from_click(event)
+        if where == "camera" and px is None:
+            self.refuse("click outside the camera image (on the letterbox)", client)
+            return
+        if px is None:  # the orbit view: the surface's top face under the click
+            hit, reason = surface_hit(self.scenario.scene.surface, event.ray_origin,
+                                      event.ray_direction)
+            if hit is None:
+                self.refuse(f"click in the 3D view: {reason}", client)
+                return
+            p = self.loop.camera.project(hit)
+            if not self.loop.camera.in_image(p):
+                self.refuse("click in the 3D view: that point of the surface is outside "
+                            "the camera image", client)
+                return
+            px = p[:2]
+        self.controls.request_target(float(px[0]), float(px[1]), client)
 
     async def _on_drag(self, event) -> None:
         gizmo = self.mirror.gizmo
@@ -93,7 +123,7 @@ class App:
             self.runner.grab(link, None)
             return
         if not np.all(np.isfinite(pos)):
-            self.refuse("gizmo: non-finite position")
+            self.refuse("gizmo: non-finite position", event.client)
             return
         self._dragging = True
         self.runner.grab(link, pos)
@@ -104,7 +134,7 @@ class App:
 
     # -- publishing ----------------------------------------------------------------------
     def _publish_loop(self) -> None:
-        last_seq, next_plot, next_status = -1, 0.0, 0.0
+        last_seq, last_frame, next_plot, next_status = -1, None, 0.0, 0.0
         normal = self.scenario.scene.surface.normal
         while not self._stop.is_set():
             pub = self.runner.latest()
@@ -116,8 +146,15 @@ class App:
             try:
                 self.plots.record(pub.snapshot)
                 self.mirror.update(pub, self._dragging)
+                s = pub.snapshot
+                frame_key = (s.frame_index, float(s.p_d[0]), float(s.p_d[1]))
+                if frame_key != last_frame:  # a new camera frame, or a new target on it
+                    frame = self.mirror.camera_frame(pub)
+                    if frame is not None:
+                        self.views.offer(frame)
+                        last_frame = frame_key
                 if now >= next_status:
-                    self.controls.show_status(pub, self.refused, normal)
+                    self.controls.show_status(pub, normal)
                     next_status = now + 0.2
                 if now >= next_plot:
                     self.plots.draw()

@@ -1,0 +1,138 @@
+"""Where a browser's time goes when it draws the page: the cost of one WebGL frame of the page
+in headless chromium (software WebGL here), with parts of the scene hidden in turn.
+
+    python benchmarks/bench_page.py [--viewport 1280 800] [--frames 30] [--repeats 3]
+
+The simulation is paused, so the scene stands still; the page is made to draw frame after
+frame (each frame's end asks for the next), and the median time between frames is its cost.
+Each variant changes the page from the server (visibility of shared nodes, the lights'
+shadows, the camera view) as a user's page would get it; `--dpr` adds pages loaded with
+viser's `?fixedDpr=` (a pixel ratio the server cannot set). Prints one line per variant,
+with the machine's load average: other work on the same cores slows every figure.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import pathlib
+import statistics
+import sys
+import time
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent.parent / "tests"))
+
+import page_probe  # noqa: E402
+from viser_client import free_port  # noqa: E402
+
+from hvfc_viewer.app.page import IMAGE_NODE, App  # noqa: E402
+from hvfc_viewer.app.views import CAMERA_VIEW_LABEL  # noqa: E402
+
+# Median time between WebGL frames while the page draws continuously.
+FRAME_COST_JS = """async (n) => {
+  const m = window.__viserMutable, scene = m.scene;
+  const times = []; let last = null;
+  await new Promise(resolve => {
+    const t0 = performance.now(), prev = scene.onAfterRender;
+    scene.onAfterRender = function (...a) {
+      if (prev) prev.apply(this, a);
+      const t = performance.now();
+      if (last !== null) times.push(t - last);
+      last = t;
+      if (times.length >= n || t - t0 > 20000) { scene.onAfterRender = prev; resolve(); }
+      else m.requestRender();
+    };
+    m.requestRender();
+  });
+  times.sort((a, b) => a - b);
+  return times[times.length >> 1];
+}"""
+
+SHARED = ("/robot", "/floor", "/surface", "/eth_camera", "/gizmo", "/tool_tip", "/target",
+          "/force", "/line_of_sight")
+
+
+def node(app: App, name: str):
+    """A shared scene node's handle: a robot body frame list for /robot."""
+    if name == "/robot":
+        return list(app.mirror._body_frames.values())
+    return [app.server.scene._handle_from_node_name[name]]
+
+
+def set_visible(app: App, names, visible: bool) -> None:
+    for name in names:
+        for h in node(app, name):
+            h.visible = visible
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--viewport", type=int, nargs=2, default=[1280, 800], metavar=("W", "H"))
+    ap.add_argument("--frames", type=int, default=30)
+    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--dpr", type=float, nargs="*", default=[0.5],
+                    help="pixel ratios to try with ?fixedDpr= (none: skip)")
+    args = ap.parse_args()
+
+    from playwright.sync_api import sync_playwright
+
+    app = App(port=free_port()).start()
+    app.runner.set_paused(True)
+    W, H = args.viewport
+    try:
+        with sync_playwright() as pw:
+            browser = page_probe.launch(pw)
+
+            def open_page(query: str = ""):
+                ctx = browser.new_context(viewport={"width": W, "height": H})
+                page = ctx.new_page()
+                page.goto(f"http://127.0.0.1:{app.port}/{query}")
+                page_probe.install(page, IMAGE_NODE)
+                page.wait_for_function("() => window.__hvfcProbe.changes > 0", timeout=60000)
+                time.sleep(1.0)
+                return ctx, page
+
+            def cost(page) -> float:
+                return statistics.median(page.evaluate(FRAME_COST_JS, args.frames)
+                                         for _ in range(args.repeats))
+
+            def report(label: str, ms: float) -> None:
+                print(f"{W}x{H} {label:44s} {ms:7.1f} ms/frame ({1000.0 / ms:5.1f} frames/s);"
+                      f" load average {page_probe.load_average():.2f}", flush=True)
+
+            ctx, page = open_page()
+            view = app.views.all()[0]
+            report("the page as served", cost(page))
+            for name in SHARED:
+                set_visible(app, [name], False)
+                time.sleep(0.5)
+                report(f"without {name}", cost(page))
+                set_visible(app, [name], True)
+            view.pip_choice.value = "hidden"
+            time.sleep(0.5)
+            report("without the picture-in-picture image", cost(page))
+            set_visible(app, SHARED, False)
+            time.sleep(0.5)
+            report("nothing drawn (all hidden)", cost(page))
+            set_visible(app, SHARED, True)
+            view.pip_choice.value = "small"
+            app.server.scene.configure_default_lights(enabled=True, cast_shadow=True)
+            time.sleep(0.5)
+            report("with the default lights' shadows", cost(page))
+            app.server.scene.configure_default_lights(enabled=True, cast_shadow=False)
+            page.get_by_role("button", name=CAMERA_VIEW_LABEL).click()
+            time.sleep(2.0)
+            report("camera view", cost(page))
+            ctx.close()
+            for dpr in args.dpr:
+                ctx, page = open_page(f"?fixedDpr={dpr}")
+                report(f"the page as served, ?fixedDpr={dpr}", cost(page))
+                ctx.close()
+            browser.close()
+    finally:
+        app.stop()
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,306 @@
+"""What each browser sees of the camera image: its own picture-in-picture panel in the orbit
+view, or the camera view (it looks through the eye-to-hand camera, the image filling the
+canvas), with its own view controls, and its own paced image stream.
+
+Pacing: a browser that draws with software WebGL can take a fraction of a second per
+frame; if images come faster than it can show them, every new one overtakes the decode of
+the previous and the picture freezes. So each browser gets the newest camera frame only
+after it has taken the previous one: after sending a frame, its stream thread makes a round
+trip through the page's message queue (a localStorage read, which the page answers when it
+has handled the messages before it) and only then sends the next.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import warnings
+from collections.abc import Callable
+
+import cv2
+import numpy as np
+import viser
+import viser.transforms as vtf
+
+from ..rig.camera import PinholeCamera
+from .camera_view import Letterbox, ViewerPose, camera_pose, pip_panel, pose_matches
+
+# A browser can leave while its stream thread is sending to it; viser drops what is sent
+# then and warns once per connection. Expected here: not worth a warning.
+warnings.filterwarnings("ignore", message=r"Queued a \w+ on a closed connection",
+                        category=UserWarning)
+
+IMAGE_NODE = "/camera_image"
+# Shared nodes that the camera image already shows, hidden in a camera view (for that
+# browser only, by an invisible node of the same name in its own scope).
+SHOWN_BY_THE_IMAGE = ("/robot", "/surface", "/floor", "/eth_camera")
+PIP_SIZES = {"small": 0.36, "large": 0.72}  # share of the canvas height
+PIP_CHOICES = ("small", "large", "hidden")
+CAMERA_VIEW_LABEL = "camera view (through the eye-to-hand camera)"
+ORBIT_VIEW_LABEL = "3D view"
+PING_KEY = "hvfc_viewer.ping"
+PING_TIMEOUT = 2.0  # [s] a browser that does not answer gets the next frame anyway
+JPEG_QUALITY = 85
+
+
+class ClientView:
+    """One browser's view of the camera image (see the module docstring). Callbacks run on
+    viser's event loop; the stream thread sends images; `_lock` guards the view state."""
+
+    def __init__(self, client: viser.ClientHandle, camera: PinholeCamera, fovy: float,
+                 gui_order: float, connected: Callable[[], bool] = lambda: True,
+                 on_change: Callable[[ClientView], None] | None = None) -> None:
+        self.client, self.camera, self.fovy = client, camera, fovy  # fovy [rad]
+        self._connected = connected
+        self.W, self.H = camera.width, camera.height
+        self._on_change = on_change
+        self._lock = threading.Lock()
+        self._cond = threading.Condition()
+        self._frame: np.ndarray | None = None
+        self._frame_seq = 0
+        self._closed = False
+        self.mode = "orbit"  # or "camera"
+        self.pip_size = "small"
+        self.saved: ViewerPose | None = None  # the orbit pose to return to
+        self.letterbox = Letterbox.fit(self.W, self.H, self._aspect())
+        self.images_sent = 0
+        self._hidden: list[viser.SceneNodeHandle] = []
+        with client.gui.add_folder("View", order=gui_order):
+            self.camera_button = client.gui.add_button(
+                CAMERA_VIEW_LABEL, hint="Look through the eye-to-hand camera; click the "
+                "image to set the target pixel p_d.")
+            self.orbit_button = client.gui.add_button(
+                ORBIT_VIEW_LABEL, hint="Back to your orbit view.", disabled=True)
+            self.pip_choice = client.gui.add_dropdown(
+                "camera image", PIP_CHOICES, initial_value=self.pip_size,
+                hint="The camera image in the 3D view: small, large or hidden.")
+        self.panel = self._pip_panel()
+        blank = np.zeros((self.H, self.W, 3), np.uint8)
+        self.image = client.scene.add_image(
+            IMAGE_NODE, blank, self.panel.render_width, self.panel.render_height,
+            format="jpeg", jpeg_quality=JPEG_QUALITY, position=self.panel.center,
+            wxyz=vtf.SO3.from_matrix(self.panel.R).wxyz, cast_shadow=False,
+            receive_shadow=False)
+        self.camera_button.on_click(self._on_camera_button)
+        self.orbit_button.on_click(self._on_orbit_button)
+        self.pip_choice.on_update(self._on_pip_choice)
+        client.camera.on_update(self._on_camera_update)
+        self._thread = threading.Thread(target=self._stream, daemon=True,
+                                        name=f"hvfc-image-{client.client_id}")
+        self._thread.start()
+
+    # -- geometry ------------------------------------------------------------------------
+    def _aspect(self) -> float:
+        c = self.client.camera
+        return c.aspect if c.image_height > 0 and c.image_width > 0 else 4.0 / 3.0
+
+    def _pip_panel(self):
+        c = self.client.camera
+        R = vtf.SO3(np.asarray(c.wxyz, float)).as_matrix()
+        share = PIP_SIZES.get(self.pip_size, PIP_SIZES["small"])
+        return pip_panel(self.W, self.H, c.position, R, float(c.fov), self._aspect(), share)
+
+    def _camera_pose(self) -> ViewerPose:
+        return camera_pose(self.camera, self.letterbox.fov_y(self.fovy))
+
+    def pixel_from_click(self, event) -> tuple[np.ndarray | None, str]:
+        """The image pixel a scene click lands on, and where: ("camera", pixel or None in
+        the letterbox's padding), ("pip", pixel), or (None, "scene") when it misses the
+        picture-in-picture panel (or the panel is hidden)."""
+        with self._lock:
+            if self.mode == "camera":
+                x, y = (float(c) for c in event.screen_pos)
+                return self.letterbox.pixel_from_screen(x, y), "camera"
+            if self.pip_size != "hidden":
+                px = self.panel.pixel_from_ray(event.ray_origin, event.ray_direction)
+                if px is not None:
+                    return px, "pip"
+        return None, "scene"
+
+    # -- switching views -----------------------------------------------------------------
+    def enter_camera_view(self) -> None:
+        with self._lock:
+            if self.mode == "camera":
+                return
+            self.saved = ViewerPose.of(self.client.camera)
+            self.mode = "camera"
+            self.letterbox = Letterbox.fit(self.W, self.H, self._aspect())
+            pose = self._camera_pose()
+        with self.client.atomic():
+            pose.apply(self.client.camera)
+            self.image.visible = False
+            self._hidden = [self.client.scene.add_frame(name, show_axes=False, visible=False)
+                            for name in SHOWN_BY_THE_IMAGE]
+            self.camera_button.disabled = True
+            self.orbit_button.disabled = False
+        self._wake()
+        self._changed()
+
+    def leave_camera_view(self) -> None:
+        with self._lock:
+            if self.mode != "camera":
+                return
+            self.mode = "orbit"
+            saved, self.saved = self.saved, None
+        with self.client.atomic():
+            for node in self._hidden:
+                node.remove()
+            self._hidden = []
+            self.client.scene.set_background_image(None)
+            if saved is not None:
+                saved.apply(self.client.camera)
+            self.camera_button.disabled = False
+            self.orbit_button.disabled = True
+        self._follow_camera()
+        self._wake()
+        self._changed()
+
+    def _changed(self) -> None:
+        if self._on_change is not None:
+            self._on_change(self)
+
+    async def _on_camera_button(self, _event) -> None:
+        self.enter_camera_view()
+
+    async def _on_orbit_button(self, _event) -> None:
+        self.leave_camera_view()
+
+    async def _on_pip_choice(self, _event) -> None:
+        choice = self.pip_choice.value
+        if choice not in PIP_CHOICES:
+            return
+        with self._lock:
+            self.pip_size = choice
+        self._follow_camera()
+        self._wake()
+
+    async def _on_camera_update(self, _camera) -> None:
+        self._follow_camera()
+
+    def _follow_camera(self) -> None:
+        """The browser's camera moved (or its canvas changed size): keep the camera view
+        looking through the camera, or move the picture-in-picture panel along."""
+        with self._lock:
+            mode = self.mode
+            if mode == "camera":
+                box = Letterbox.fit(self.W, self.H, self._aspect())
+                resized = box != self.letterbox
+                self.letterbox = box
+                pose = self._camera_pose()
+            else:
+                self.panel = self._pip_panel()
+                panel, visible = self.panel, self.pip_size != "hidden"
+        if mode == "camera":
+            if resized or not pose_matches(ViewerPose.of(self.client.camera), pose):
+                with self.client.atomic():
+                    pose.apply(self.client.camera)
+                if resized:
+                    self._wake()
+            return
+        with self.client.atomic():
+            self.image.position = panel.center
+            self.image.wxyz = vtf.SO3.from_matrix(panel.R).wxyz
+            self.image.render_width = panel.render_width
+            self.image.render_height = panel.render_height
+            self.image.visible = visible
+
+    # -- the image stream ----------------------------------------------------------------
+    def offer(self, frame: np.ndarray) -> None:
+        """The newest camera frame (RGB, W x H, with its 2D overlays drawn): the stream
+        thread sends it when this browser has taken the previous one."""
+        with self._cond:
+            self._frame = frame
+            self._frame_seq += 1
+            self._cond.notify()
+
+    def _wake(self) -> None:
+        """Send the current frame again (the view changed)."""
+        with self._cond:
+            self._frame_seq += 1
+            self._cond.notify()
+
+    def close(self) -> None:
+        with self._cond:
+            self._closed = True
+            self._cond.notify()
+
+    def _stream(self) -> None:
+        sent = 0
+        while True:
+            with self._cond:
+                while not self._closed and (self._frame is None or self._frame_seq == sent):
+                    self._cond.wait(0.5)
+                if self._closed:
+                    return
+                frame, sent = self._frame, self._frame_seq
+            if not self._connected():  # gone (its disconnect callback may still be coming)
+                return
+            try:
+                if not self._show(frame):
+                    continue
+                self.images_sent += 1
+                self.client.local_storage.get_item(PING_KEY, timeout=PING_TIMEOUT)
+            except TimeoutError:
+                continue
+            except Exception:  # the browser left: its view ends with it
+                return
+
+    def _show(self, frame: np.ndarray) -> bool:
+        """Send `frame` the way this browser shows it now; False if it shows none."""
+        with self._lock:
+            mode, box, size = self.mode, self.letterbox, self.pip_size
+        if mode == "camera":
+            self.client.scene.set_background_image(box.pad(frame), format="jpeg",
+                                                   jpeg_quality=JPEG_QUALITY)
+            return True
+        if size == "hidden":
+            return False
+        # The panel is drawn `share` of the canvas tall: send it at that size, not more.
+        drawn_h = PIP_SIZES[size] * max(1, self.client.camera.image_height)
+        if drawn_h < 0.9 * self.H:
+            h = max(16, int(math.ceil(drawn_h)))
+            w = max(16, int(round(h * self.W / self.H)))
+            frame = cv2.resize(frame, (w, h), interpolation=cv2.INTER_AREA)
+        self.image.image = frame
+        return True
+
+
+class Views:
+    """The `ClientView` of every connected browser."""
+
+    def __init__(self, server: viser.ViserServer, camera: PinholeCamera, fovy: float,
+                 gui_order: float) -> None:
+        self._server, self.camera, self.fovy, self.gui_order = server, camera, fovy, gui_order
+        self._views: dict[int, ClientView] = {}
+        self._lock = threading.Lock()
+        server.on_client_connect(self._connect)
+        server.on_client_disconnect(self._disconnect)
+
+    def _connect(self, client: viser.ClientHandle) -> None:
+        cid = client.client_id
+        view = ClientView(client, self.camera, self.fovy, self.gui_order,
+                          connected=lambda: cid in self._server.get_clients())
+        with self._lock:
+            self._views[client.client_id] = view
+
+    def _disconnect(self, client: viser.ClientHandle) -> None:
+        with self._lock:
+            view = self._views.pop(client.client_id, None)
+        if view is not None:
+            view.close()
+
+    def get(self, client_id: int) -> ClientView | None:
+        with self._lock:
+            return self._views.get(client_id)
+
+    def all(self) -> list[ClientView]:
+        with self._lock:
+            return list(self._views.values())
+
+    def offer(self, frame: np.ndarray) -> None:
+        for view in self.all():
+            view.offer(frame)
+
+    def close(self) -> None:
+        for view in self.all():
+            view.close()

@@ -1,0 +1,120 @@
+"""Measuring the page in a real browser: how often it draws, and how often the camera image
+that the user sees changes.
+
+`install(page)` puts a probe into a loaded viser page (window.__hvfcProbe):
+- `frames`: WebGL frames the page drew (three.js `scene.onAfterRender`);
+- `rafs`: browser frames (`requestAnimationFrame` callbacks);
+- `changes`: distinct camera images shown. A frame counts as showing a new image when the
+  image under the camera-image source differs from the one shown last: for a WebGL source
+  (the panel's texture, the background image) the texture's uuid at the end of a WebGL
+  frame; for a DOM <img> its decoded `src` at a browser frame.
+`read(page)` returns those counts and the elapsed time; `rates(a, b)` turns two readings
+into per-second figures.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+
+CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
+FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+         "--disable-background-networking", "--disable-component-update", "--disable-sync"]
+
+PROBE_JS = """(imageNode) => {
+  if (window.__hvfcProbe) return true;
+  const m = window.__viserMutable;
+  if (!m || !m.scene) return false;
+  const P = window.__hvfcProbe = {frames: 0, rafs: 0, changes: 0, glKey: null, domKey: null,
+                                  lastKey: null};
+  const glKey = () => {
+    const bg = m.backgroundMaterial;
+    if (bg && bg.uniforms.enabled.value && bg.uniforms.colorMap.value)
+      return 'bg:' + bg.uniforms.colorMap.value.uuid;
+    const node = m.nodeRefFromName[imageNode];
+    let key = null;
+    if (node && node.visible) node.traverse(o => {
+      if (o.type === 'Mesh' && o.material && o.material.map) key = 'tex:' + o.material.map.uuid;
+    });
+    return key;
+  };
+  const domKey = () => {
+    for (const img of document.querySelectorAll('img[data-hvfc-camera], img[src^="blob:"]')) {
+      if (img.complete && img.naturalWidth > 0 && img.offsetParent !== null)
+        return 'img:' + img.src;
+    }
+    return null;
+  };
+  const seen = (key) => {
+    if (key !== null && key !== P.lastKey) { P.changes++; P.lastKey = key; }
+  };
+  const prev = m.scene.onAfterRender;
+  m.scene.onAfterRender = function (...args) {
+    P.frames++;
+    seen(glKey());
+    if (prev) prev.apply(this, args);
+  };
+  const raf = () => { P.rafs++; seen(domKey()); requestAnimationFrame(raf); };
+  requestAnimationFrame(raf);
+  return true;
+}"""
+
+READ_JS = """() => {
+  const P = window.__hvfcProbe;
+  return P ? {frames: P.frames, rafs: P.rafs, changes: P.changes, t: performance.now() / 1000}
+           : null;
+}"""
+
+
+def launch(pw, **kwargs):
+    """Debian's chromium, headless, through playwright (no downloaded browser)."""
+    if CHROMIUM is None:
+        raise RuntimeError("no chromium on this machine (Debian package `chromium`)")
+    return pw.chromium.launch(executable_path=CHROMIUM, args=FLAGS, headless=True, **kwargs)
+
+
+def install(page, image_node: str, timeout_ms: float = 30000) -> None:
+    """Wait for the viser scene in `page`, then install the probe."""
+    page.wait_for_function(f"() => ({PROBE_JS})({image_node!r})", timeout=timeout_ms)
+
+
+def read(page) -> dict:
+    return page.evaluate(READ_JS)
+
+
+def rates(a: dict, b: dict) -> dict:
+    """Per-second figures between two readings: drawn frames, browser frames, images shown."""
+    dt = b["t"] - a["t"]
+    return {k: (b[k] - a[k]) / dt for k in ("frames", "rafs", "changes")} | {"seconds": dt}
+
+
+def load_average() -> float:
+    """The machine's 1-minute load average (other work shares the cores)."""
+    return os.getloadavg()[0]
+
+
+def chromium_cpu_seconds() -> dict[str, float]:
+    """CPU time [s] used so far by the chromium processes on this machine, summed by
+    process type ("browser", "renderer", "gpu-process", ...), from /proc (Linux)."""
+    tick = os.sysconf("SC_CLK_TCK")
+    out: dict[str, float] = {}
+    for entry in os.listdir("/proc"):
+        if not entry.isdigit():
+            continue
+        try:
+            with open(f"/proc/{entry}/cmdline", "rb") as f:
+                argv = f.read().split(b"\0")
+            with open(f"/proc/{entry}/stat") as f:
+                stat = f.read()
+        except OSError:
+            continue
+        words = b" ".join(argv).split()  # children rewrite their argv into one string
+        if not words or not os.path.basename(words[0]).startswith(b"chrom"):
+            continue
+        kind = "browser"
+        for word in words:
+            if word.startswith(b"--type="):
+                kind = word[7:].decode()
+        fields = stat.rsplit(")", 1)[1].split()
+        out[kind] = out.get(kind, 0.0) + (int(fields[11]) + int(fields[12])) / tick
+    return out
