@@ -4,7 +4,9 @@ in headless chromium (software WebGL here), with parts of the scene hidden in tu
     python benchmarks/bench_page.py [--viewport 1280 800] [--frames 30] [--repeats 3]
 
 The simulation is paused, so the scene stands still; the page is made to draw frame after
-frame (each frame's end asks for the next), and the median time between frames is its cost.
+frame (each frame's end asks for the next), and the median time between frames is its cost;
+beside it, the CPU time per frame of chromium's renderer (the page's JavaScript) and of its
+GPU process (where SwiftShader rasterises the WebGL calls, on several threads).
 Each variant changes the page from the server (visibility of shared nodes, the lights'
 shadows, the camera view) as a user's page would get it; `--dpr` adds pages loaded with
 viser's `?fixedDpr=` (a pixel ratio the server cannot set). Prints one line per variant,
@@ -93,13 +95,21 @@ def main() -> None:
                 time.sleep(1.0)
                 return ctx, page
 
-            def cost(page) -> float:
-                return statistics.median(page.evaluate(FRAME_COST_JS, args.frames)
-                                         for _ in range(args.repeats))
+            def cost(page) -> tuple[float, dict]:
+                """Median ms between frames; CPU ms per frame by chromium process type."""
+                c0 = page_probe.chromium_cpu_seconds()
+                ms = statistics.median(page.evaluate(FRAME_COST_JS, args.frames)
+                                       for _ in range(args.repeats))
+                c1 = page_probe.chromium_cpu_seconds()
+                n = args.frames * args.repeats
+                return ms, {k: 1e3 * (c1[k] - c0.get(k, 0.0)) / n for k in c1}
 
-            def report(label: str, ms: float) -> None:
-                print(f"{W}x{H} {label:44s} {ms:7.1f} ms/frame ({1000.0 / ms:5.1f} frames/s);"
-                      f" load average {page_probe.load_average():.2f}", flush=True)
+            def report(label: str, result: tuple[float, dict]) -> None:
+                ms, cpu = result
+                print(f"{W}x{H} {label:40s} {ms:6.1f} ms/frame ({1000.0 / ms:5.1f} frames/s),"
+                      f" CPU ms/frame: renderer {cpu.get('renderer', 0.0):5.1f}, "
+                      f"GPU process {cpu.get('gpu-process', 0.0):6.1f}; "
+                      f"load average {page_probe.load_average():.2f}", flush=True)
 
             ctx, page = open_page()
             view = app.views.all()[0]

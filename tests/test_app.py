@@ -271,7 +271,7 @@ def test_picture_in_picture_follows_the_viewer_and_can_be_hidden(app, client_vie
 def test_a_browser_that_does_not_answer_gets_few_images(app):
     """Pacing: the next frame goes to a browser only once it has taken the previous one
     (or after PING_TIMEOUT); a page that answers keeps streaming."""
-    from hvfc_viewer.app.views import PING_TIMEOUT
+    from hvfc_viewer.app.views import PING_ROUND_TRIPS, PING_TIMEOUT
 
     with connected(app, answer_storage=False) as (mute, mute_view), \
             connected(app) as (live, live_view):
@@ -279,7 +279,7 @@ def test_a_browser_that_does_not_answer_gets_few_images(app):
         n0, m0 = mute_view.images_sent, live_view.images_sent
         time.sleep(3.0)
         n1, m1 = mute_view.images_sent, live_view.images_sent
-        assert n1 - n0 <= 3.0 / PING_TIMEOUT + 1
+        assert n1 - n0 <= 3.0 / (PING_TIMEOUT * PING_ROUND_TRIPS) + 1
         assert m1 - m0 > 3 * (n1 - n0 + 1)
 
 

@@ -68,6 +68,16 @@ IMAGE_POINT_JS = """([name, u, v, W, H]) => {
   return [r.left + (p.x + 1) / 2 * r.width, r.top + (1 - p.y) / 2 * r.height];
 }"""
 
+# The page camera's position and look direction, in viser's frame.
+CAMERA_POSE_JS = """() => {
+  const m = window.__viserMutable, root = m.nodeRefFromName[''];
+  root.updateWorldMatrix(true, false);
+  const inv = root.matrixWorld.clone().invert();
+  const p = m.camera.position.clone().applyMatrix4(inv);
+  const d = m.camera.getWorldDirection(m.camera.position.clone()).transformDirection(inv);
+  return [p.toArray(), d.toArray()];
+}"""
+
 # World position (viser's frame) of a scene node as the page has it.
 NODE_POSITION_JS = """(name) => {
   const m = window.__viserMutable, root = m.nodeRefFromName[''], node = m.nodeRefFromName[name];
@@ -118,6 +128,7 @@ def shown_since(page, reading) -> int:
 def test_a_click_in_camera_view_moves_the_tip_to_that_pixel(session):
     app, _browser, page, view = session
     settle(app)
+    orbit_pose = page.evaluate(CAMERA_POSE_JS)
     page.get_by_role("button", name=CAMERA_VIEW_LABEL).click()
     wait_until(lambda: view.mode == "camera", 10, "the camera view")
     r0 = page_probe.read(page)
@@ -126,7 +137,14 @@ def test_a_click_in_camera_view_moves_the_tip_to_that_pixel(session):
     left, top, width, height = page.evaluate(CANVAS_RECT_JS)
     box = Letterbox.fit(640, 480, width / height)
     assert box == view.letterbox
-    p0 = app.runner.latest().snapshot.p_true
+    # the 3D overlays are drawn in register with the image: the tool tip's node lands on
+    # the screen point of the tip's pixel (and the camera's principal point on the centre)
+    snap = app.runner.latest().snapshot
+    pixel = app.loop.camera.pixel(snap.x)
+    x, y = box.screen_from_pixel(*pixel)
+    shown = np.array(page.evaluate(WORLD_TO_SCREEN_JS, [float(c) for c in snap.x]))
+    assert np.linalg.norm(shown - [left + x * width, top + y * height]) < 1.0
+    p0 = snap.p_true
     u, v = float(np.round(p0[0] - 22.0)), float(np.round(p0[1] + 14.0))
     x, y = box.screen_from_pixel(u, v)
     page.mouse.click(left + x * width, top + y * height)
@@ -149,6 +167,10 @@ def test_a_click_in_camera_view_moves_the_tip_to_that_pixel(session):
         page.get_by_text("letterbox").first.wait_for(timeout=10000)  # the notification
     page.get_by_role("button", name=ORBIT_VIEW_LABEL).click()
     wait_until(lambda: view.mode == "orbit", 10, "the 3D view")
+    # back to this page's orbit view, as it was
+    wait_until(lambda: np.allclose(np.concatenate(page.evaluate(CAMERA_POSE_JS)),
+                                   np.concatenate(orbit_pose), atol=1e-3), 10,
+               "the orbit view to come back")
 
 
 def test_a_click_on_the_surface_in_3d_moves_the_tip_to_its_projection(session):
@@ -190,7 +212,9 @@ def test_the_picture_in_picture_image_takes_a_click_after_orbiting(session):
     wait_until(page_has_the_panel, 10, "the page to show the panel where the server put it")
     time.sleep(0.5)
     assert page_has_the_panel()
-    for u, v in ((150.0, 340.0), (470.0, 120.0)):
+    p0 = np.round(app.runner.latest().snapshot.p_true)
+    for u, v in (p0 + [-30.0, 18.0], p0 + [24.0, -16.0]):  # near the tip: on the surface
+        u, v = float(u), float(v)
         x, y = page.evaluate(IMAGE_POINT_JS, [IMAGE_NODE, u, v, 640, 480])
         assert left < x < left + width and top < y < top + height
         page.mouse.click(x, y)

@@ -28,13 +28,14 @@ VIEW_LOOK_AT = np.array([0.15, 0.20, 0.50])
 FORCE_ARROW_SCALE = 0.015  # [m/N]
 PATH_FRAMES = 90  # published frames of the tip's pixel path drawn on the image
 # A browser without a GPU draws the page with software WebGL, on cores it shares with the
-# simulation: every part of a frame counts (benchmarks/bench_page.py). No shadows (their
-# maps cost more than anything else), and the robot as one mesh per link (each draw call
-# has a fixed cost), decimated for the page further than for the camera's renderer.
+# simulation: every part of a frame counts (benchmarks/bench_page.py). The cost is mostly
+# per pixel shaded: no shadows, no environment map; the robot as one mesh per link,
+# decimated for the page further than for the camera's renderer.
 NO_SHADOWS = dict(cast_shadow=False, receive_shadow=False)
 PAGE_MESH_FRACTION = 0.03  # share of the visual meshes' triangles the page draws (~5.8k)
 PAGE_MESH_MIN_FACES = 60  # per sub-mesh, so that the thin dark rings survive
 FLOOR_SIZE, FLOOR_CELL = 3.0, 0.25  # [m] the floor's grid lines
+AMBIENT_LIGHT = 1.2  # intensity of the ambient light that stands in for the environment map
 
 
 def mat_to_wxyz(R: np.ndarray) -> np.ndarray:
@@ -117,9 +118,12 @@ class SceneMirror:
         self.server, self.scenario, self.camera = server, scenario, camera
         self.path: collections.deque = collections.deque(maxlen=PATH_FRAMES)
         scene = server.scene
-        # The default lights' shadow maps cost more than anything else in a frame drawn with
-        # software WebGL, and nothing here casts a shadow.
+        # Drawn with software WebGL, the default lights' shadow maps and the environment
+        # map's image-based lighting cost more per frame than the whole scene: direct
+        # lights and an ambient term instead (nothing here casts a shadow).
         scene.configure_default_lights(enabled=True, cast_shadow=False)
+        scene.configure_environment_map(hdri=None)
+        scene.add_light_ambient("/lights/ambient", intensity=AMBIENT_LIGHT)
         # the floor as grid lines (thin quads) rather than viser's grid, a shaded plane
         scene.add_line_segments("/floor", floor_lines(FLOOR_SIZE, FLOOR_CELL, (0.3, 0.0)),
                                 colors=(190, 190, 190), thickness=1.0,

@@ -44,6 +44,9 @@ class App:
         self.runner = RealtimeRunner(self.loop, realtime=realtime)
         self.server = viser.ViserServer(host=host, port=port, verbose=False)
         self.port = self.server.get_port()
+        # The controls beside the 3D canvas, not over it: the picture-in-picture image and
+        # the scene stay in view, and a narrower canvas is cheaper to draw.
+        self.server.gui.main_panel.dock_right()
         self._stop = threading.Event()
         self._publisher: threading.Thread | None = None
         self._dragging = False

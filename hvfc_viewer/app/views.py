@@ -2,12 +2,15 @@
 view, or the camera view (it looks through the eye-to-hand camera, the image filling the
 canvas), with its own view controls, and its own paced image stream.
 
-Pacing: a browser that draws with software WebGL can take a fraction of a second per
-frame; if images come faster than it can show them, every new one overtakes the decode of
-the previous and the picture freezes. So each browser gets the newest camera frame only
-after it has taken the previous one: after sending a frame, its stream thread makes a round
-trip through the page's message queue (a localStorage read, which the page answers when it
-has handled the messages before it) and only then sends the next.
+Pacing: a browser that draws with software WebGL can take a tenth of a second per frame;
+the page takes in new messages once per frame, and an image it takes in is decoded
+asynchronously and drawn a frame later; a newer image taken in before then cancels that
+decode. If images come faster than that, every new one overtakes the previous and the
+picture freezes (measured: one shown a second or less, whatever the send rate). So each
+browser gets the newest camera frame only once it could show the previous one: after
+sending a frame, its stream thread makes PING_ROUND_TRIPS round trips through the page's
+message queue (a localStorage read, which the page answers in the frame that takes it in),
+and only then sends the next. A page then shows about one new image every two frames.
 """
 
 from __future__ import annotations
@@ -40,6 +43,7 @@ CAMERA_VIEW_LABEL = "camera view (through the eye-to-hand camera)"
 ORBIT_VIEW_LABEL = "3D view"
 PING_KEY = "hvfc_viewer.ping"
 PING_TIMEOUT = 2.0  # [s] a browser that does not answer gets the next frame anyway
+PING_ROUND_TRIPS = 2  # frames a page draws between two images (one lets each overtake)
 JPEG_QUALITY = 85
 
 
@@ -239,7 +243,8 @@ class ClientView:
                 if not self._show(frame):
                     continue
                 self.images_sent += 1
-                self.client.local_storage.get_item(PING_KEY, timeout=PING_TIMEOUT)
+                for _ in range(PING_ROUND_TRIPS):
+                    self.client.local_storage.get_item(PING_KEY, timeout=PING_TIMEOUT)
             except TimeoutError:
                 continue
             except Exception:  # the browser left: its view ends with it
