@@ -4,7 +4,7 @@ in its 3D view and in its camera view, with the page's own frame rate and the ra
 the camera image it shows changes.
 
     python benchmarks/bench_server.py [--seconds 10] [--clients 1 4] [--browser]
-                                      [--viewport 1280 800] [--views orbit camera]
+                                      [--viewport 1280 800] [--views orbit camera] [--nice N]
 
 Clients are headless websocket clients speaking viser's protocol (tests/viser_client.py).
 The chromium page (Debian's, headless, software WebGL) is measured in the page itself
@@ -12,7 +12,8 @@ The chromium page (Debian's, headless, software WebGL) is measured in the page i
 second, i.e. frames that show a camera image other than the one shown before. While the
 browser is measured the target follows the ellipse, so the image changes all the time.
 The machine's load average is printed beside the figures: other work on the same cores
-changes them.
+changes them. `--nice N` runs chromium's threads at niceness N, so that the simulation,
+at the default priority, comes first on the shared cores.
 """
 
 from __future__ import annotations
@@ -20,6 +21,7 @@ from __future__ import annotations
 import argparse
 import os
 import pathlib
+import resource
 import sys
 import time
 
@@ -56,9 +58,9 @@ def click_latency(app: App, client: ViserTestClient, client_id: int,
     return np.array(lat)
 
 
-def measure(n_clients: int, seconds: float, view: str | None = None) -> None:
+def measure(n_clients: int, seconds: float, view: str | None = None, nice: int = 0) -> None:
     """One run: `n_clients` headless clients, plus a chromium page in `view` ("orbit" or
-    "camera") if given."""
+    "camera") if given, its threads at niceness `nice`."""
     app = App(port=free_port()).start()
     pw = chromium = page = None
     if view is not None:  # a real page too: Debian's chromium, headless, software WebGL
@@ -73,6 +75,8 @@ def measure(n_clients: int, seconds: float, view: str | None = None) -> None:
         page_probe.install(page, IMAGE_NODE)
         if view == "camera":
             page.get_by_role("button", name=CAMERA_VIEW_LABEL).click()
+        if nice:
+            page_probe.renice_chromium(nice)
         time.sleep(3.0)
     browser_ids = {v.client.client_id for v in app.views.all()}
     clients = [ViserTestClient(app.port) for _ in range(n_clients)]
@@ -82,9 +86,11 @@ def measure(n_clients: int, seconds: float, view: str | None = None) -> None:
         app.runner.tick_lag.clear()
         sent0 = {v.client.client_id: v.images_sent for v in app.views.all()}
         probe0 = page_probe.read(page) if page is not None else None
+        cpu0, own0 = page_probe.chromium_cpu_seconds(), resource.getrusage(resource.RUSAGE_SELF)
         w0, s0 = time.perf_counter(), app.runner.latest().snapshot.t
         time.sleep(seconds)
         w1, s1 = time.perf_counter(), app.runner.latest().snapshot.t
+        cpu1, own1 = page_probe.chromium_cpu_seconds(), resource.getrusage(resource.RUSAGE_SELF)
         probe1 = page_probe.read(page) if page is not None else None
         sent1 = {v.client.client_id: v.images_sent for v in app.views.all()}
         load = page_probe.load_average()
@@ -95,7 +101,8 @@ def measure(n_clients: int, seconds: float, view: str | None = None) -> None:
         first_headless = min(set(sent1) - browser_ids)  # clients[0]: they connect in turn
         lat = click_latency(app, clients[0], first_headless)
         who = f"{n_clients} client(s)" + (f" + chromium {VIEWPORT[0]}x{VIEWPORT[1]} "
-                                          f"({view} view)" if view else "")
+                                          f"({view} view{f', nice {nice}' if nice else ''})"
+                                          if view else "")
         line = (f"{who}: real-time factor {(s1 - s0) / (w1 - w0):.3f}, "
                 f"tick lateness p50 {np.percentile(lag, 50):.2f} ms, "
                 f"p99 {np.percentile(lag, 99):.2f} ms, max {lag.max():.2f} ms; "
@@ -104,8 +111,12 @@ def measure(n_clients: int, seconds: float, view: str | None = None) -> None:
         if page is not None:
             r = page_probe.rates(probe0, probe1)
             sent = sum(sent1[i] - sent0.get(i, 0) for i in browser_ids) / (w1 - w0)
+            browser_cores = (sum(cpu1.values()) - sum(cpu0.values())) / (w1 - w0)
             line += (f"; page draws {r['frames']:.1f} frames/s, shows a new camera image "
-                     f"{r['changes']:.1f} times/s (sent {sent:.1f}/s)")
+                     f"{r['changes']:.1f} times/s (sent {sent:.1f}/s); CPU: chromium "
+                     f"{browser_cores:.2f} cores")
+        server = (own1.ru_utime + own1.ru_stime - own0.ru_utime - own0.ru_stime) / (w1 - w0)
+        line += f", server and clients {server:.2f} cores"
         print(line + f"; load average {load:.2f}", flush=True)
     finally:
         for c in clients:
@@ -125,13 +136,14 @@ def main() -> None:
     ap.add_argument("--viewport", type=int, nargs=2, default=VIEWPORT, metavar=("W", "H"))
     ap.add_argument("--views", nargs="+", default=["orbit", "camera"],
                     choices=["orbit", "camera"], help="the page's views to measure")
+    ap.add_argument("--nice", type=int, default=0, help="chromium's niceness (0: as is)")
     args = ap.parse_args()
     VIEWPORT[:] = args.viewport
     for n in args.clients:
         measure(n, args.seconds)
     if args.browser:
         for view in args.views:
-            measure(1, args.seconds, view=view)
+            measure(1, args.seconds, view=view, nice=args.nice)
 
 
 if __name__ == "__main__":

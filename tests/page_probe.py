@@ -118,3 +118,23 @@ def chromium_cpu_seconds() -> dict[str, float]:
         fields = stat.rsplit(")", 1)[1].split()
         out[kind] = out.get(kind, 0.0) + (int(fields[11]) + int(fields[12])) / tick
     return out
+
+
+def renice_chromium(niceness: int) -> int:
+    """Lower the scheduling priority of every thread of the chromium processes on this
+    machine to `niceness` (Linux nice is per thread); returns the number of threads."""
+    n = 0
+    for entry in os.listdir("/proc"):
+        if not entry.isdigit():
+            continue
+        try:
+            with open(f"/proc/{entry}/cmdline", "rb") as f:
+                words = f.read().replace(b"\0", b" ").split()
+            if not words or not os.path.basename(words[0]).startswith(b"chrom"):
+                continue
+            for tid in os.listdir(f"/proc/{entry}/task"):
+                os.setpriority(os.PRIO_PROCESS, int(tid), niceness)
+                n += 1
+        except OSError:
+            continue
+    return n

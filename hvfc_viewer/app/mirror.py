@@ -26,7 +26,7 @@ from .realtime import Published
 VIEW_POSITION = np.array([1.25, -1.75, 1.25])  # [m] the page's initial viewpoint
 VIEW_LOOK_AT = np.array([0.15, 0.20, 0.50])
 FORCE_ARROW_SCALE = 0.015  # [m/N]
-PATH_FRAMES = 90  # published frames of the tip's pixel path drawn on the image
+PATH_FRAMES = 90  # camera frames of the tip's pixel path drawn on the image
 # A browser without a GPU draws the page with software WebGL, on cores it shares with the
 # simulation: every part of a frame counts (benchmarks/bench_page.py). The cost is mostly
 # per pixel shaded: no shadows, no environment map; the robot as one mesh per link,
@@ -172,7 +172,6 @@ class SceneMirror:
     def update(self, pub: Published, dragging: bool) -> None:
         """Move the scene to `pub`; the gizmo follows the grab point unless it is dragged."""
         s = pub.snapshot
-        self.path.append(s.p_true.copy())
         cam, surf = self.camera, self.scenario.scene.surface
         target = cam.ray_plane_intersection(s.p_d, np.array(surf.point), surf.normal)
         far = s.x + 0.25 * s.zeta
@@ -197,8 +196,9 @@ class SceneMirror:
 
     def camera_frame(self, pub: Published) -> np.ndarray | None:
         """The published camera frame with its 2D overlays (detection, p_d, the tip's recent
-        pixel path), or None before the first frame."""
+        pixel path), or None before the first frame. Call once per camera frame."""
         s = pub.snapshot
+        self.path.append(s.p_true.copy())
         if pub.image is None:
             return None
         return draw_overlays(pub.image, s.p_meas, s.p_d, self.path)

@@ -31,6 +31,14 @@ from .views import IMAGE_NODE, Views
 __all__ = ["IMAGE_NODE", "App", "serve"]
 
 DEFAULT_SCENARIO = "default"  # a shipped scenario's name
+# Update rates of what every browser gets [1/s]. A browser without a GPU redraws the whole
+# page for every change and takes every message in once per frame, so these cost it
+# frames: the 3D scene at 15 Hz, the plots at 2.5 Hz (measured: with 30 and 10 Hz the page
+# drew fewer frames and showed fewer camera images). Each browser's camera image has its
+# own pace (`views`).
+SCENE_HZ = 15.0
+STATUS_HZ = 5.0
+PLOT_HZ = 2.5
 
 
 class App:
@@ -137,7 +145,8 @@ class App:
 
     # -- publishing ----------------------------------------------------------------------
     def _publish_loop(self) -> None:
-        last_seq, last_frame, next_plot, next_status = -1, None, 0.0, 0.0
+        last_seq, last_frame = -1, None
+        next_scene = next_plot = next_status = 0.0
         normal = self.scenario.scene.surface.normal
         while not self._stop.is_set():
             pub = self.runner.latest()
@@ -148,7 +157,6 @@ class App:
             now = time.perf_counter()
             try:
                 self.plots.record(pub.snapshot)
-                self.mirror.update(pub, self._dragging)
                 s = pub.snapshot
                 frame_key = (s.frame_index, float(s.p_d[0]), float(s.p_d[1]))
                 if frame_key != last_frame:  # a new camera frame, or a new target on it
@@ -156,12 +164,15 @@ class App:
                     if frame is not None:
                         self.views.offer(frame)
                         last_frame = frame_key
+                if now >= next_scene or self._dragging:
+                    self.mirror.update(pub, self._dragging)
+                    next_scene = now + 1.0 / SCENE_HZ
                 if now >= next_status:
                     self.controls.show_status(pub, normal)
-                    next_status = now + 0.2
+                    next_status = now + 1.0 / STATUS_HZ
                 if now >= next_plot:
                     self.plots.draw()
-                    next_plot = now + 0.1
+                    next_plot = now + 1.0 / PLOT_HZ
             except Exception as exc:  # the page must not take the simulation down
                 self.refuse(f"publisher: {type(exc).__name__}: {exc}")
             time.sleep(0.01)
