@@ -268,6 +268,24 @@ def test_picture_in_picture_follows_the_viewer_and_can_be_hidden(app, client_vie
     assert client.messages(since=mark)
 
 
+def test_a_bad_picture_in_picture_choice_is_refused_to_its_browser(app, client_view):
+    client, view = client_view
+    mark, n = client.mark(), len(app.refused)
+    client.send_gui_value("camera image", "huge")
+    wait_until(lambda: len(app.refused) > n, what="the refusal")
+    assert "camera image" in app.refused[-1] and "'huge'" in app.refused[-1]
+    wait_until(lambda: notifications(client, mark), what="the browser to be told")
+    assert view.pip_size == "small" and view.pip_choice.value == "small"
+
+
+def test_every_plot_has_units(client):
+    plots = [m for m in client.messages("GuiUplotMessage")]
+    assert len(plots) == 4
+    for m in plots:
+        assert "[" in m["props"]["title"]
+        assert all("[" in series["label"] for series in m["props"]["series"])
+
+
 def test_a_browser_that_does_not_answer_gets_few_images(app):
     """Pacing: the next frame goes to a browser only once it has taken the previous one
     (or after PING_TIMEOUT); a page that answers keeps streaming."""

@@ -64,7 +64,7 @@ class App:
         self.plots = Plots(self.server.gui)
         self.views = Views(self.server, self.loop.camera,
                            math.radians(self.scenario.scene.camera.fovy_deg),
-                           gui_order=self.controls.view_order)
+                           gui_order=self.controls.view_order, refuse=self.refuse)
         self.server.scene.on_click()(self._on_scene_click)
         self.mirror.gizmo.on_update(self._on_drag)  # event.phase: "start", "update", "end"
 

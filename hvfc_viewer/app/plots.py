@@ -1,5 +1,6 @@
-"""The page's live plots (uPlot): pixel error, contact force, interaction torque and the
-vision Lyapunov function over the last `PLOT_SECONDS` of simulated time."""
+"""The page's live plots (uPlot): pixel error [px], contact force [N], interaction torque
+[Nm] and the vision Lyapunov function [J] over the last `PLOT_SECONDS` of simulated time,
+each axis labelled with its unit."""
 
 from __future__ import annotations
 
@@ -27,19 +28,19 @@ class Plots:
             self._plots = {
                 "pixel": gui.add_uplot((x, x), ({"label": "t [s]"},
                                                 {"label": "pixel error [px]", "stroke": "red"}),
-                                       title="pixel error", aspect=2.0, scales=_auto_scales()),
+                                       title="pixel error [px]", aspect=2.0, scales=_auto_scales()),
                 "force": gui.add_uplot((x, x, x), ({"label": "t [s]"},
                                                    {"label": "|F_e| [N]", "stroke": "orange"},
                                                    {"label": "f_d [N]", "stroke": "gray"}),
-                                       title="contact force", aspect=2.0,
+                                       title="contact force [N]", aspect=2.0,
                                        scales=_auto_scales()),
                 "tau_h": gui.add_uplot((x, x), ({"label": "t [s]"},
                                                 {"label": "|tau_h| [Nm]", "stroke": "purple"}),
-                                       title="interaction torque", aspect=2.0,
+                                       title="interaction torque [Nm]", aspect=2.0,
                                        scales=_auto_scales()),
                 "V": gui.add_uplot((x, x), ({"label": "t [s]"},
                                             {"label": "V [J]", "stroke": "blue"}),
-                                   title="vision Lyapunov V", aspect=2.0,
+                                   title="vision Lyapunov V [J]", aspect=2.0,
                                    scales=_auto_scales()),
             }
 

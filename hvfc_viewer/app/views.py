@@ -53,11 +53,11 @@ class ClientView:
 
     def __init__(self, client: viser.ClientHandle, camera: PinholeCamera, fovy: float,
                  gui_order: float, connected: Callable[[], bool] = lambda: True,
-                 on_change: Callable[[ClientView], None] | None = None) -> None:
+                 refuse: Callable[[str, viser.ClientHandle], None] | None = None) -> None:
         self.client, self.camera, self.fovy = client, camera, fovy  # fovy [rad]
         self._connected = connected
+        self._refuse = refuse
         self.W, self.H = camera.width, camera.height
-        self._on_change = on_change
         self._lock = threading.Lock()
         self._cond = threading.Condition()
         self._frame: np.ndarray | None = None
@@ -138,7 +138,6 @@ class ClientView:
             self.camera_button.disabled = True
             self.orbit_button.disabled = False
         self._wake()
-        self._changed()
 
     def leave_camera_view(self) -> None:
         with self._lock:
@@ -157,11 +156,6 @@ class ClientView:
             self.orbit_button.disabled = True
         self._follow_camera()
         self._wake()
-        self._changed()
-
-    def _changed(self) -> None:
-        if self._on_change is not None:
-            self._on_change(self)
 
     async def _on_camera_button(self, _event) -> None:
         self.enter_camera_view()
@@ -172,6 +166,10 @@ class ClientView:
     async def _on_pip_choice(self, _event) -> None:
         choice = self.pip_choice.value
         if choice not in PIP_CHOICES:
+            if self._refuse is not None:
+                self._refuse(f"camera image: {choice!r} is not one of {PIP_CHOICES}",
+                             self.client)
+            self.pip_choice.value = self.pip_size
             return
         with self._lock:
             self.pip_size = choice
@@ -274,8 +272,10 @@ class Views:
     """The `ClientView` of every connected browser."""
 
     def __init__(self, server: viser.ViserServer, camera: PinholeCamera, fovy: float,
-                 gui_order: float) -> None:
+                 gui_order: float,
+                 refuse: Callable[[str, viser.ClientHandle], None] | None = None) -> None:
         self._server, self.camera, self.fovy, self.gui_order = server, camera, fovy, gui_order
+        self._refuse = refuse
         self._views: dict[int, ClientView] = {}
         self._lock = threading.Lock()
         server.on_client_connect(self._connect)
@@ -284,7 +284,8 @@ class Views:
     def _connect(self, client: viser.ClientHandle) -> None:
         cid = client.client_id
         view = ClientView(client, self.camera, self.fovy, self.gui_order,
-                          connected=lambda: cid in self._server.get_clients())
+                          connected=lambda: cid in self._server.get_clients(),
+                          refuse=self._refuse)
         with self._lock:
             self._views[client.client_id] = view
 
