@@ -5,6 +5,7 @@ the camera image it shows changes.
 
     python benchmarks/bench_server.py [--seconds 10] [--clients 1 4] [--browser]
                                       [--viewport 1280 800] [--views orbit camera] [--nice N]
+                                      [--browser-clients 0]
 
 Clients are headless websocket clients speaking viser's protocol (tests/viser_client.py).
 The chromium page (Debian's, headless, software WebGL) is measured in the page itself
@@ -98,16 +99,17 @@ def measure(n_clients: int, seconds: float, view: str | None = None, nice: int =
         frames = [sum(1 for m in c.messages("SceneNodeUpdateMessage", since=mk)
                       if m["name"] == IMAGE_NODE and "_data" in m["updates"])
                   for c, mk in zip(clients, marks, strict=True)]
-        first_headless = min(set(sent1) - browser_ids)  # clients[0]: they connect in turn
-        lat = click_latency(app, clients[0], first_headless)
-        who = f"{n_clients} client(s)" + (f" + chromium {VIEWPORT[0]}x{VIEWPORT[1]} "
-                                          f"({view} view{f', nice {nice}' if nice else ''})"
-                                          if view else "")
+        who = " + ".join(([f"{n_clients} client(s)"] if n_clients else [])
+                         + ([f"chromium {VIEWPORT[0]}x{VIEWPORT[1]} ({view} view"
+                             f"{f', nice {nice}' if nice else ''})"] if view else []))
         line = (f"{who}: real-time factor {(s1 - s0) / (w1 - w0):.3f}, "
                 f"tick lateness p50 {np.percentile(lag, 50):.2f} ms, "
-                f"p99 {np.percentile(lag, 99):.2f} ms, max {lag.max():.2f} ms; "
-                f"image at client {np.mean(frames) / (w1 - w0):.1f} fps; "
-                f"click -> p_d median {np.median(lat):.1f} ms, max {lat.max():.1f} ms")
+                f"p99 {np.percentile(lag, 99):.2f} ms, max {lag.max():.2f} ms")
+        if clients:
+            first_headless = min(set(sent1) - browser_ids)  # clients[0]: they connect in turn
+            lat = click_latency(app, clients[0], first_headless)
+            line += (f"; image at client {np.mean(frames) / (w1 - w0):.1f} fps; click -> "
+                     f"p_d median {np.median(lat):.1f} ms, max {lat.max():.1f} ms")
         if page is not None:
             r = page_probe.rates(probe0, probe1)
             sent = sum(sent1[i] - sent0.get(i, 0) for i in browser_ids) / (w1 - w0)
@@ -130,9 +132,11 @@ def measure(n_clients: int, seconds: float, view: str | None = None, nice: int =
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seconds", type=float, default=10.0)
-    ap.add_argument("--clients", type=int, nargs="+", default=[1, 4])
+    ap.add_argument("--clients", type=int, nargs="*", default=[1, 4])
     ap.add_argument("--browser", action="store_true",
-                    help="also measure with one chromium page open (1 websocket client)")
+                    help="also measure with one chromium page open")
+    ap.add_argument("--browser-clients", type=int, default=0,
+                    help="headless clients beside the chromium page (default none)")
     ap.add_argument("--viewport", type=int, nargs=2, default=VIEWPORT, metavar=("W", "H"))
     ap.add_argument("--views", nargs="+", default=["orbit", "camera"],
                     choices=["orbit", "camera"], help="the page's views to measure")
@@ -143,7 +147,7 @@ def main() -> None:
         measure(n, args.seconds)
     if args.browser:
         for view in args.views:
-            measure(1, args.seconds, view=view, nice=args.nice)
+            measure(args.browser_clients, args.seconds, view=view, nice=args.nice)
 
 
 if __name__ == "__main__":

@@ -26,7 +26,7 @@ from .realtime import Published
 VIEW_POSITION = np.array([1.25, -1.75, 1.25])  # [m] the page's initial viewpoint
 VIEW_LOOK_AT = np.array([0.15, 0.20, 0.50])
 FORCE_ARROW_SCALE = 0.015  # [m/N]
-PATH_FRAMES = 90  # camera frames of the tip's pixel path drawn on the image
+PATH_SECONDS = 3.0  # [s] of the tip's pixel path drawn on the camera image
 # A browser without a GPU draws the page with software WebGL, on cores it shares with the
 # simulation: every part of a frame counts (benchmarks/bench_page.py). The cost is mostly
 # per pixel shaded: no shadows, no environment map; the robot as one mesh per link,
@@ -116,7 +116,7 @@ class SceneMirror:
     def __init__(self, server: viser.ViserServer, scenario: Scenario, plant: Plant,
                  camera: PinholeCamera) -> None:
         self.server, self.scenario, self.camera = server, scenario, camera
-        self.path: collections.deque = collections.deque(maxlen=PATH_FRAMES)
+        self.path: collections.deque = collections.deque()  # (t [s], pixel), oldest first
         scene = server.scene
         # Drawn with software WebGL, the default lights' shadow maps and the environment
         # map's image-based lighting cost more per frame than the whole scene: direct
@@ -194,11 +194,20 @@ class SceneMirror:
                 self._push.points = np.array([[pub.grab_point,
                                                pub.grab_point + 0.01 * pub.spring_force]])
 
-    def camera_frame(self, pub: Published) -> np.ndarray | None:
-        """The published camera frame with its 2D overlays (detection, p_d, the tip's recent
-        pixel path), or None before the first frame. Call once per camera frame."""
+    def record(self, pub: Published) -> None:
+        """Keep the tip's pixel over the last PATH_SECONDS (call for every publication)."""
         s = pub.snapshot
-        self.path.append(s.p_true.copy())
+        path = self.path
+        if path and s.t < path[-1][0]:  # a reset
+            path.clear()
+        path.append((s.t, s.p_true.copy()))
+        while path[0][0] < s.t - PATH_SECONDS:
+            path.popleft()
+
+    def camera_frame(self, pub: Published) -> np.ndarray | None:
+        """The published display frame with its 2D overlays (detection, p_d, the tip's
+        recent pixel path), or None before the first frame."""
+        s = pub.snapshot
         if pub.image is None:
             return None
-        return draw_overlays(pub.image, s.p_meas, s.p_d, self.path)
+        return draw_overlays(pub.image, s.p_meas, s.p_d, [p for _, p in self.path])

@@ -48,7 +48,10 @@ class App:
                  port: int = 8080, realtime: bool = True) -> None:
         self.scenario = scenario or load_scenario(DEFAULT_SCENARIO)
         plant = Plant(self.scenario.scene)
-        self.loop = Loop(self.scenario, vision="render", plant=plant, log=False)
+        # Vision reads the window around the last detection (as `hvfc run` does by default);
+        # the full frames the pages show are rendered as often as they take them.
+        self.loop = Loop(self.scenario, vision="render", plant=plant, log=False,
+                         readout="window")
         self.runner = RealtimeRunner(self.loop, realtime=realtime)
         self.server = viser.ViserServer(host=host, port=port, verbose=False)
         self.port = self.server.get_port()
@@ -64,7 +67,8 @@ class App:
         self.plots = Plots(self.server.gui)
         self.views = Views(self.server, self.loop.camera,
                            math.radians(self.scenario.scene.camera.fovy_deg),
-                           gui_order=self.controls.view_order, refuse=self.refuse)
+                           gui_order=self.controls.view_order, refuse=self.refuse,
+                           want_frame=self.runner.want_frame)
         self.server.scene.on_click()(self._on_scene_click)
         self.mirror.gizmo.on_update(self._on_drag)  # event.phase: "start", "update", "end"
 
@@ -157,9 +161,10 @@ class App:
             now = time.perf_counter()
             try:
                 self.plots.record(pub.snapshot)
+                self.mirror.record(pub)
                 s = pub.snapshot
-                frame_key = (s.frame_index, float(s.p_d[0]), float(s.p_d[1]))
-                if frame_key != last_frame:  # a new camera frame, or a new target on it
+                frame_key = (pub.image_seq, float(s.p_d[0]), float(s.p_d[1]))
+                if frame_key != last_frame:  # a new display frame, or a new target on it
                     frame = self.mirror.camera_frame(pub)
                     if frame is not None:
                         self.views.offer(frame)

@@ -5,6 +5,10 @@ threads steer it with commands (`submit`, or the typed helpers below), applied a
 start of the next tick, and read `latest()`: an immutable `Published` record the runner
 replaces about 30 times a second. The runner never waits for its readers.
 
+Display frames: the camera frame a page shows is rendered (full, 640x480) when a reader
+has asked for one (`want_frame`), at the next publication, so that the loop renders no
+more full frames than the pages take (vision may read a small window only).
+
 Pacing: simulated time follows wall-clock time. When the machine cannot keep up, the
 runner drops the deficit (it runs slower than real time instead of bursting to catch up)
 and says so in `Published.behind`.
@@ -31,7 +35,8 @@ class Published:
 
     seq: int  # increases with every publication
     snapshot: Snapshot
-    image: np.ndarray | None  # the camera frame the vision used last (RGB)
+    image: np.ndarray | None  # the newest display frame (RGB, full), None before the first
+    image_seq: int  # increases with every new display frame
     body_pos: np.ndarray  # (nbody, 3) world positions of the MuJoCo bodies
     body_quat: np.ndarray  # (nbody, 4) wxyz
     grab_point: np.ndarray | None  # [m] world point the gizmo spring pulls (None: off)
@@ -59,6 +64,10 @@ class RealtimeRunner:
         self._grab_link = "panda_link5"
         self._rtf_samples: collections.deque[tuple[float, float]] = collections.deque()
         self._behind = False
+        self._frame_wanted = threading.Event()
+        self._image: np.ndarray | None = None
+        self._image_seq = 0
+        self._image_time = -1.0  # [s] simulated time of the display frame
         self.errors: list[str] = []  # commands that raised, with the reason
         self.tick_lag = collections.deque(maxlen=20000)  # [s] wall-clock lateness per tick
 
@@ -131,6 +140,10 @@ class RealtimeRunner:
     def latest(self) -> Published | None:
         return self._latest
 
+    def want_frame(self) -> None:
+        """Ask for a new display frame: rendered at the next publication (any thread)."""
+        self._frame_wanted.set()
+
     # -- the thread ----------------------------------------------------------------------
     def _apply_spring(self) -> None:
         link, target = self._spring
@@ -151,10 +164,16 @@ class RealtimeRunner:
         d = loop.plant.data
         dist = loop.plant.disturbance()
         force = dist[1] if dist is not None and self._spring is not None else np.zeros(3)
-        image = loop.plant.last_image
+        if self._frame_wanted.is_set():
+            self._frame_wanted.clear()
+            t = loop.plant.time
+            if self._image is None or t != self._image_time:  # paused: the same picture
+                self._image = loop.plant.render().copy()  # the loop's thread owns the plant
+                self._image_seq += 1
+                self._image_time = t
         self._seq += 1
         self._latest = Published(
-            seq=self._seq, snapshot=snap, image=None if image is None else image.copy(),
+            seq=self._seq, snapshot=snap, image=self._image, image_seq=self._image_seq,
             body_pos=d.xpos.copy(), body_quat=d.xquat.copy(), grab_point=self._grab_point(),
             rtf=self._rtf(), behind=self._behind, paused=self._paused, spring_force=force)
 

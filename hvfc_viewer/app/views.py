@@ -53,10 +53,12 @@ class ClientView:
 
     def __init__(self, client: viser.ClientHandle, camera: PinholeCamera, fovy: float,
                  gui_order: float, connected: Callable[[], bool] = lambda: True,
-                 refuse: Callable[[str, viser.ClientHandle], None] | None = None) -> None:
+                 refuse: Callable[[str, viser.ClientHandle], None] | None = None,
+                 want_frame: Callable[[], None] = lambda: None) -> None:
         self.client, self.camera, self.fovy = client, camera, fovy  # fovy [rad]
         self._connected = connected
         self._refuse = refuse
+        self._want_frame = want_frame
         self.W, self.H = camera.width, camera.height
         self._lock = threading.Lock()
         self._cond = threading.Condition()
@@ -209,7 +211,8 @@ class ClientView:
     # -- the image stream ----------------------------------------------------------------
     def offer(self, frame: np.ndarray) -> None:
         """The newest camera frame (RGB, W x H, with its 2D overlays drawn): the stream
-        thread sends it when this browser has taken the previous one."""
+        thread sends it when this browser has taken the previous one (it asks for the next
+        with `want_frame`)."""
         with self._cond:
             self._frame = frame
             self._frame_seq += 1
@@ -229,11 +232,14 @@ class ClientView:
     def _stream(self) -> None:
         sent = 0
         while True:
+            self._want_frame()  # ready for the next one
             with self._cond:
-                while not self._closed and (self._frame is None or self._frame_seq == sent):
+                if not self._closed and (self._frame is None or self._frame_seq == sent):
                     self._cond.wait(0.5)
                 if self._closed:
                     return
+                if self._frame is None or self._frame_seq == sent:
+                    continue  # none yet: ask again
                 frame, sent = self._frame, self._frame_seq
             if not self._connected():  # gone (its disconnect callback may still be coming)
                 return
@@ -273,9 +279,10 @@ class Views:
 
     def __init__(self, server: viser.ViserServer, camera: PinholeCamera, fovy: float,
                  gui_order: float,
-                 refuse: Callable[[str, viser.ClientHandle], None] | None = None) -> None:
+                 refuse: Callable[[str, viser.ClientHandle], None] | None = None,
+                 want_frame: Callable[[], None] = lambda: None) -> None:
         self._server, self.camera, self.fovy, self.gui_order = server, camera, fovy, gui_order
-        self._refuse = refuse
+        self._refuse, self._want_frame = refuse, want_frame
         self._views: dict[int, ClientView] = {}
         self._lock = threading.Lock()
         server.on_client_connect(self._connect)
@@ -285,7 +292,7 @@ class Views:
         cid = client.client_id
         view = ClientView(client, self.camera, self.fovy, self.gui_order,
                           connected=lambda: cid in self._server.get_clients(),
-                          refuse=self._refuse)
+                          refuse=self._refuse, want_frame=self._want_frame)
         with self._lock:
             self._views[client.client_id] = view
 
