@@ -217,6 +217,14 @@ def test_camera_view_and_3d_view_switch_per_client(app):
         a.click_scene((0, 0, 0), (0, 0, 1), screen_pos=(x, y))
         wait_until(lambda: np.linalg.norm(app.loop.p_d_fixed - [u, v]) < 1e-6,
                    what="p_d at the clicked pixel")
+        # the user drags the view away: the camera view puts it back
+        mark = a.mark()
+        a.send_camera(**{**wide, "position": (2.0, 0.0, 2.0)})
+        wait_until(lambda: "position" in last_camera(a, mark), what="the camera put back")
+        np.testing.assert_allclose(last_camera(a, mark)["position"], cam.position, atol=1e-9)
+        a.send_camera(**{**wide, "position": tuple(cam.position),
+                         "look_at": tuple(cam.position + cam.cRb[2]),
+                         "up_direction": tuple(-cam.cRb[1]), "fov": math.radians(45.0)})
         mark = a.mark()
         a.click_scene((0, 0, 0), (0, 0, 1), screen_pos=(0.02, 0.5))
         wait_until(lambda: notifications(a, mark), what="the letterbox refusal")

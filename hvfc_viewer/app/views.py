@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import math
 import threading
+import time
 import warnings
 from collections.abc import Callable
 
@@ -45,6 +46,7 @@ PING_KEY = "hvfc_viewer.ping"
 PING_TIMEOUT = 2.0  # [s] a browser that does not answer gets the next frame anyway
 PING_ROUND_TRIPS = 2  # frames a page draws between two images (one lets each overtake)
 JPEG_QUALITY = 85
+SNAP_BACK_PERIOD = 0.25  # [s] a camera view puts a moved camera back at most this often
 
 
 class ClientView:
@@ -71,6 +73,7 @@ class ClientView:
         self.letterbox = Letterbox.fit(self.W, self.H, self._aspect())
         self.images_sent = 0
         self._hidden: list[viser.SceneNodeHandle] = []
+        self._snapped = 0.0  # [s] monotonic time the camera view last put the camera back
         with client.gui.add_folder("View", order=gui_order):
             self.camera_button = client.gui.add_button(
                 CAMERA_VIEW_LABEL, hint="Look through the eye-to-hand camera; click the "
@@ -110,9 +113,10 @@ class ClientView:
         return camera_pose(self.camera, self.letterbox.fov_y(self.fovy))
 
     def pixel_from_click(self, event) -> tuple[np.ndarray | None, str]:
-        """The image pixel a scene click lands on, and where: ("camera", pixel or None in
-        the letterbox's padding), ("pip", pixel), or (None, "scene") when it misses the
-        picture-in-picture panel (or the panel is hidden)."""
+        """The image pixel (u, v) a scene click lands on, and where: (pixel, "camera") in
+        the camera view (pixel None on the letterbox's padding), (pixel, "pip") on the
+        picture-in-picture panel, or (None, "scene") when the click misses the panel (or
+        it is hidden) in the orbit view."""
         with self._lock:
             if self.mode == "camera":
                 x, y = (float(c) for c in event.screen_pos)
@@ -195,7 +199,10 @@ class ClientView:
                 self.panel = self._pip_panel()
                 panel, visible = self.panel, self.pip_size != "hidden"
         if mode == "camera":
-            if resized or not pose_matches(ViewerPose.of(self.client.camera), pose):
+            now = time.monotonic()
+            moved = not pose_matches(ViewerPose.of(self.client.camera), pose)
+            if resized or (moved and now - self._snapped > SNAP_BACK_PERIOD):
+                self._snapped = now  # (a page that cannot take the pose exactly: no storm)
                 with self.client.atomic():
                     pose.apply(self.client.camera)
                 if resized:
