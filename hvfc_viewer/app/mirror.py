@@ -29,12 +29,14 @@ FORCE_ARROW_SCALE = 0.015  # [m/N]
 PATH_SECONDS = 3.0  # [s] of the tip's pixel path drawn on the camera image
 # A browser without a GPU draws the page with software WebGL, on cores it shares with the
 # simulation: every part of a frame counts (benchmarks/bench_page.py). The cost is mostly
-# per pixel shaded: no shadows, no environment map; the robot as one mesh per link,
-# decimated for the page further than for the camera's renderer.
+# per pixel shaded: no shadows, no environment map, a sparse floor grid, the surface in a
+# cheaper (toon) material; the robot as one mesh per link, decimated for the page further
+# than for the camera's renderer.
 NO_SHADOWS = dict(cast_shadow=False, receive_shadow=False)
 PAGE_MESH_FRACTION = 0.03  # share of the visual meshes' triangles the page draws (~5.8k)
 PAGE_MESH_MIN_FACES = 60  # per sub-mesh, so that the thin dark rings survive
-FLOOR_SIZE, FLOOR_CELL = 3.0, 0.25  # [m] the floor's grid lines
+FLOOR_SIZE, FLOOR_CELL = 2.0, 0.5  # [m] the floor's grid lines (few: each costs pixels)
+FLOOR_CENTER = (0.4, 0.1)  # [m] under the robot and the surface
 AMBIENT_LIGHT = 1.2  # intensity of the ambient light that stands in for the environment map
 
 
@@ -125,7 +127,7 @@ class SceneMirror:
         scene.configure_environment_map(hdri=None)
         scene.add_light_ambient("/lights/ambient", intensity=AMBIENT_LIGHT)
         # the floor as grid lines (thin quads) rather than viser's grid, a shaded plane
-        scene.add_line_segments("/floor", floor_lines(FLOOR_SIZE, FLOOR_CELL, (0.3, 0.0)),
+        scene.add_line_segments("/floor", floor_lines(FLOOR_SIZE, FLOOR_CELL, FLOOR_CENTER),
                                 colors=(190, 190, 190), thickness=1.0,
                                 thickness_units="screen")
         m = plant.model
@@ -143,7 +145,7 @@ class SceneMirror:
                                    **NO_SHADOWS)
         surf = scenario.scene.surface
         R_s = surf.rotation
-        scene.add_box("/surface", color=(150, 160, 140), **NO_SHADOWS,
+        scene.add_box("/surface", color=(150, 160, 140), material="toon3", **NO_SHADOWS,
                       dimensions=(surf.size[0], surf.size[1], 0.01),
                       position=np.array(surf.point) - 0.005 * R_s[:, 2],
                       wxyz=mat_to_wxyz(R_s))
