@@ -113,6 +113,7 @@ def main() -> None:
 
             ctx, page = open_page()
             view = app.views.all()[0]
+            cost(page)  # warm-up: the first frames after loading are slower
             report("the page as served", cost(page))
             for name in SHARED:
                 set_visible(app, [name], False)

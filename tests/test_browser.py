@@ -27,7 +27,8 @@ ARTIFACTS = pathlib.Path(__file__).resolve().parent.parent / "artifacts"
 VIEWPORT = {"width": 1280, "height": 800}
 # Camera images shown a second, measured in the page: a floor this machine meets. The
 # product goal is 10 a second; measured here (benchmarks/bench_server.py --browser,
-# README) a page shows 2.5-5.5 a second, depending on the other work on the two cores.
+# README) a page shows 7-7.5 a second in the 3D view and 8-11 in the camera view when the
+# machine is otherwise idle, 4.5-6.5 when other work shares its two cores.
 SHOWN_PER_SECOND_FLOOR = 2.0
 
 pytestmark = [pytest.mark.slow, pytest.mark.filterwarnings(
