@@ -2,14 +2,17 @@
 in headless chromium (software WebGL here), with parts of the scene hidden in turn.
 
     python benchmarks/bench_page.py [--viewport 1280 800] [--frames 30] [--repeats 3]
+                                    [--fixed-dpr 0.75] [--dpr 1.0 0.5]
 
 The simulation is paused, so the scene stands still; the page is made to draw frame after
 frame (each frame's end asks for the next), and the median time between frames is its cost;
 beside it, the CPU time per frame of chromium's renderer (the page's JavaScript) and of its
 GPU process (where SwiftShader rasterises the WebGL calls, on several threads).
 Each variant changes the page from the server (visibility of shared nodes, the lights'
-shadows, the camera view) as a user's page would get it; `--dpr` adds pages loaded with
-viser's `?fixedDpr=` (a pixel ratio the server cannot set). Prints one line per variant,
+shadows, the camera view) as a user's page would get it. The page is loaded with viser's
+`?fixedDpr=0.75` so that every variant draws the same pixels (viser lowers a slow page's
+pixel ratio by itself, to 0.75 here, at a moment of its choosing); `--dpr` adds the page
+as served at other pixel ratios (which the server cannot set). Prints one line per variant,
 with the machine's load average: other work on the same cores slows every figure.
 """
 
@@ -51,6 +54,8 @@ FRAME_COST_JS = """async (n) => {
   return times[times.length >> 1];
 }"""
 
+BUFFER_JS = "() => [window.__viserMutable.canvas.width, window.__viserMutable.canvas.height]"
+
 SHARED = ("/robot", "/floor", "/surface", "/eth_camera", "/gizmo", "/tool_tip", "/target",
           "/force", "/line_of_sight")
 
@@ -73,8 +78,10 @@ def main() -> None:
     ap.add_argument("--viewport", type=int, nargs=2, default=[1280, 800], metavar=("W", "H"))
     ap.add_argument("--frames", type=int, default=30)
     ap.add_argument("--repeats", type=int, default=3)
-    ap.add_argument("--dpr", type=float, nargs="*", default=[0.5],
-                    help="pixel ratios to try with ?fixedDpr= (none: skip)")
+    ap.add_argument("--fixed-dpr", type=float, default=0.75,
+                    help="the pixel ratio of the variants (viser's ?fixedDpr=)")
+    ap.add_argument("--dpr", type=float, nargs="*", default=[1.0, 0.5],
+                    help="other pixel ratios to try the page as served at (none: skip)")
     args = ap.parse_args()
 
     from playwright.sync_api import sync_playwright
@@ -95,23 +102,25 @@ def main() -> None:
                 time.sleep(1.0)
                 return ctx, page
 
-            def cost(page) -> tuple[float, dict]:
-                """Median ms between frames; CPU ms per frame by chromium process type."""
+            def cost(page) -> tuple[float, dict, list]:
+                """Median ms between frames; CPU ms per frame by chromium process type; the
+                canvas's drawing buffer [px] (viser lowers its pixel ratio on slow pages)."""
                 c0 = page_probe.chromium_cpu_seconds()
                 ms = statistics.median(page.evaluate(FRAME_COST_JS, args.frames)
                                        for _ in range(args.repeats))
                 c1 = page_probe.chromium_cpu_seconds()
                 n = args.frames * args.repeats
-                return ms, {k: 1e3 * (c1[k] - c0.get(k, 0.0)) / n for k in c1}
+                buffer = page.evaluate(BUFFER_JS)
+                return ms, {k: 1e3 * (c1[k] - c0.get(k, 0.0)) / n for k in c1}, buffer
 
-            def report(label: str, result: tuple[float, dict]) -> None:
-                ms, cpu = result
+            def report(label: str, result: tuple[float, dict, list]) -> None:
+                ms, cpu, (bw, bh) = result
                 print(f"{W}x{H} {label:40s} {ms:6.1f} ms/frame ({1000.0 / ms:5.1f} frames/s),"
                       f" CPU ms/frame: renderer {cpu.get('renderer', 0.0):5.1f}, "
-                      f"GPU process {cpu.get('gpu-process', 0.0):6.1f}; "
+                      f"GPU process {cpu.get('gpu-process', 0.0):6.1f}; {bw}x{bh} px drawn; "
                       f"load average {page_probe.load_average():.2f}", flush=True)
 
-            ctx, page = open_page()
+            ctx, page = open_page(f"?fixedDpr={args.fixed_dpr}")
             view = app.views.all()[0]
             cost(page)  # warm-up: the first frames after loading are slower
             report("the page as served", cost(page))
@@ -128,6 +137,8 @@ def main() -> None:
             report("nothing drawn (all hidden)", cost(page))
             set_visible(app, SHARED, True)
             view.pip_choice.value = "small"
+            time.sleep(0.5)
+            report("the page as served (again)", cost(page))
             app.server.scene.configure_default_lights(enabled=True, cast_shadow=True)
             time.sleep(0.5)
             report("with the default lights' shadows", cost(page))
