@@ -161,12 +161,15 @@ def test_a_click_in_camera_view_moves_the_tip_to_that_pixel(session):
     ARTIFACTS.mkdir(exist_ok=True)
     page.screenshot(path=str(ARTIFACTS / "browser_camera_view.png"))
     # the letterbox is not the image: a click there is refused, and this page is told
+    assert box.left > 4 or box.top > 4  # the canvas is not 4:3
+    n = len(app.refused)
     if box.left > 4:
-        n = len(app.refused)
         page.mouse.click(left + 2, top + height / 2)
-        wait_until(lambda: len(app.refused) > n, 10, "the refusal")
-        assert "letterbox" in app.refused[-1]
-        page.get_by_text("letterbox").first.wait_for(timeout=10000)  # the notification
+    else:
+        page.mouse.click(left + width / 2, top + height - 3)
+    wait_until(lambda: len(app.refused) > n, 10, "the refusal")
+    assert "letterbox" in app.refused[-1]
+    page.get_by_text("letterbox").first.wait_for(timeout=10000)  # the notification
     page.get_by_role("button", name=ORBIT_VIEW_LABEL).click()
     wait_until(lambda: view.mode == "orbit", 10, "the 3D view")
     # back to this page's orbit view, as it was
