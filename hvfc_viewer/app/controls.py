@@ -1,10 +1,13 @@
-"""The page's controls: the status line, the run controls (law, target mode, pause, resume,
-reset, the gizmo's link) and the gain sliders. Each callback validates its input and queues
-a command for the loop; a refused input is reported through `refuse` and changes nothing.
+"""The page's controls: the status line and the legend, the run controls (law, target mode,
+pause, resume, reset, the gizmo's link) and the gain sliders. Each callback validates its
+input and queues a command for the loop. Every target request, from any click, goes through
+`request_target`; every refused input through `refuse`, which records the reason, shows it
+in the status line and tells the browser that made the input (a notification to it alone).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import math
 from collections.abc import Callable
@@ -13,6 +16,7 @@ import numpy as np
 import viser
 
 from ..control.law import GAIN_MAX, PAPER_GAINS, Gains
+from ..control.layout import LAW_NAMES
 from ..sim.loop import Loop
 from ..sim.scenario import TargetConfig
 from .realtime import Published, RealtimeRunner
@@ -22,50 +26,69 @@ GRAB_LINKS = tuple(f"panda_link{i}" for i in range(1, 8))
 # The sliders end at the gains' documented maxima (control/law.py GAIN_MAX)
 BD_SCALE_MAX = GAIN_MAX["B_d"][0] / PAPER_GAINS["B_d"][0]
 KD_SCALE_MAX = GAIN_MAX["K_d"][0] / PAPER_GAINS["K_d"][0]
+REFUSED_KEPT = 50  # refused inputs remembered (newest last)
+LEGEND = (
+    "<span style='color:#3c8cff'>**blue line**</span> zeta, the camera's line of sight "
+    "to the tip (the force loop's axis) &nbsp; "
+    "<span style='color:#ff7800'>**orange arrow**</span> F_e, the contact force &nbsp; "
+    "<span style='color:#c800c8'>**magenta arrow**</span> the push from the gizmo &nbsp; "
+    "<span style='color:#d4b000'>**yellow cross**</span> the target pixel p_d (a ball on "
+    "the surface in 3D) &nbsp; <span style='color:#1fa01f'>**green circle**</span> the "
+    "detected marker. Click the camera image or the surface to set p_d."
+)
+# A refusal's reason answers "why did my click do nothing?"; the admission of a target
+# pixel (is its camera ray on the surface, at a point the tool can reach) is a callable
+# (u, v) -> reason or None, set on `Controls.admission`; that of an ellipse (every point
+# of it), TargetConfig -> reason or None, on `Controls.ellipse_admission`.
+Admission = Callable[[float, float], "str | None"]
+EllipseAdmission = Callable[[TargetConfig], "str | None"]
 
 
-def set_target_pixel(loop: Loop, u: float, v: float) -> None:
-    loop.p_d_fixed = np.array([u, v], float)
-    loop.ellipse = None
-
-
-def freeze_target(loop: Loop) -> None:
-    """Leave the ellipse: hold its current point."""
-    if loop.ellipse is not None:
-        set_target_pixel(loop, *loop.target(loop.plant.time))
-
-
-def start_ellipse(loop: Loop) -> None:
-    """The Case 1 ellipse: the scenario's, or one around the current target pixel."""
+def page_ellipse(loop: Loop, center) -> TargetConfig:
+    """The ellipse the page's "ellipse" mode follows: the scenario's (the Case 1 path), or
+    one around `center` [px] (the current target). Its start is set when the loop takes it."""
     tgt = loop.scenario.target
-    t = loop.plant.time
     if tgt.is_ellipse:
-        loop.ellipse = TargetConfig(ellipse_p1=tgt.ellipse_p1, ellipse_p2=tgt.ellipse_p2,
-                                    ellipse_omega=tgt.ellipse_omega,
-                                    ellipse_minor_px=tgt.ellipse_minor_px, start=t)
-    else:
-        c = loop.target(t)
-        loop.ellipse = TargetConfig(ellipse_p1=(c[0] + 60.0, c[1] - 15.0),
-                                    ellipse_p2=(c[0] - 60.0, c[1] + 15.0), start=t)
+        return TargetConfig(ellipse_p1=tgt.ellipse_p1, ellipse_p2=tgt.ellipse_p2,
+                            ellipse_omega=tgt.ellipse_omega,
+                            ellipse_minor_px=tgt.ellipse_minor_px)
+    c = np.asarray(center, float)
+    return TargetConfig(ellipse_p1=(c[0] + 60.0, c[1] - 15.0),
+                        ellipse_p2=(c[0] - 60.0, c[1] + 15.0))
+
+
+def start_ellipse(loop: Loop, ellipse: TargetConfig | None = None) -> None:
+    """Follow `ellipse` (default: `page_ellipse` around the current target) from now (a
+    command: runs on the loop thread)."""
+    t = loop.plant.time
+    if ellipse is None:
+        ellipse = page_ellipse(loop, loop.target(t))
+    loop.set_ellipse(dataclasses.replace(ellipse, start=t))
 
 
 class Controls:
     """The GUI panel. `on_reset` runs (on viser's event loop) when the user resets."""
 
     def __init__(self, gui: viser.GuiApi, loop: Loop, runner: RealtimeRunner,
-                 refuse: Callable[[str], None], on_reset: Callable[[], None]) -> None:
-        self.loop, self.runner, self.refuse, self._on_reset_hook = loop, runner, refuse, on_reset
+                 on_reset: Callable[[], None]) -> None:
+        self.loop, self.runner, self._on_reset_hook = loop, runner, on_reset
+        self.refused: list[str] = []  # inputs refused, with the reason (newest last)
+        self.admission: Admission | None = None
+        self.ellipse_admission: EllipseAdmission | None = None
         g = loop.gains
         self.status = gui.add_markdown("starting...")
+        self.legend = gui.add_markdown(LEGEND)
+        # room for each browser's own view controls, between the legend and the rest
+        self.view_order = self.legend.order + 0.5
         with gui.add_folder("Run"):
-            self.law = gui.add_dropdown("law", ("hvfc", "pvfc"), initial_value=loop.law_name)
+            self.law = gui.add_dropdown("law", LAW_NAMES, initial_value=loop.law_name)
             self.mode = gui.add_dropdown("target", ("click", "ellipse"),
                                          initial_value="ellipse" if loop.ellipse else "click")
             self._pause = gui.add_button("pause")
             self._resume = gui.add_button("resume")
             self._reset = gui.add_button("reset")
             self.link = gui.add_dropdown("gizmo link", GRAB_LINKS, initial_value="panda_link5")
-        with gui.add_folder("Gains"):
+        with gui.add_folder("Gains", expand_by_default=False):
             self.sliders = {
                 "K_s": gui.add_slider("K_s", 1e-5, GAIN_MAX["K_s"], 1e-5, float(g.K_s[0])),
                 "K_v": gui.add_slider("K_v", 1.0, GAIN_MAX["K_v"], 0.5, float(g.K_v[0])),
@@ -86,22 +109,58 @@ class Controls:
         for name, slider in self.sliders.items():
             slider.on_update(functools.partial(self._on_slider, name))
 
+    # -- refusals and targets -------------------------------------------------------------
+    def refuse(self, reason: str, client: viser.ClientHandle | None = None) -> None:
+        """Record a refused input, show it in the status line (at its next refresh) and, if
+        a browser made it, tell that browser alone."""
+        self.refused.append(reason)
+        del self.refused[:-REFUSED_KEPT]
+        if client is not None:
+            try:
+                client.add_notification("Refused", reason, color="red",
+                                        auto_close_seconds=6.0)
+            except Exception:  # the browser has gone; the reason stays recorded
+                pass
+
+    def request_target(self, u: float, v: float,
+                       client: viser.ClientHandle | None = None) -> bool:
+        """Queue p_d = (u, v) [px] if it is a pixel of the image that target admission
+        accepts, and show the click mode; otherwise refuse it, saying why. Every target
+        request of the page (image, camera view, surface) comes here."""
+        W, H = self.loop.camera.width, self.loop.camera.height
+        try:
+            u, v = float(u), float(v)
+        except (TypeError, ValueError):
+            self.refuse(f"target: ({u!r}, {v!r}) is not a pixel", client)
+            return False
+        if not (math.isfinite(u) and math.isfinite(v)):
+            self.refuse(f"target: ({u}, {v}) is not a finite pixel", client)
+            return False
+        if not (0.0 <= u <= W - 1 and 0.0 <= v <= H - 1):
+            self.refuse(f"target: pixel ({u:.1f}, {v:.1f}) is outside the {W}x{H} image",
+                        client)
+            return False
+        if self.admission is not None:
+            reason = self.admission(u, v)
+            if reason:
+                self.refuse(f"target ({u:.1f}, {v:.1f}) px: {reason}", client)
+                return False
+        self.runner.submit(lambda loop: loop.set_target_pixel(u, v))
+        if self.mode.value != "click":
+            self.mode.value = "click"
+        return True
+
     # -- callbacks: validate, then queue a command ----------------------------------------
     async def _on_pause(self, paused: bool, _event=None) -> None:
         self.runner.set_paused(paused)
 
-    def set_target(self, u: float, v: float) -> None:
-        """Queue p_d = (u, v) and show the click mode."""
-        self.runner.submit(lambda loop: set_target_pixel(loop, u, v))
-        if self.mode.value != "click":
-            self.mode.value = "click"
-
-    async def _on_slider(self, name: str, _event=None) -> None:
+    async def _on_slider(self, name: str, event=None) -> None:
         slider = self.sliders[name]
         value = slider.value
+        client = getattr(event, "client", None)
         if (isinstance(value, bool) or not isinstance(value, (int, float))
                 or not math.isfinite(value) or value <= 0):
-            self.refuse(f"{name}: {value!r} is not a positive finite number")
+            self.refuse(f"{name}: {value!r} is not a positive finite number", client)
             slider.value = self._current_value(name)
             return
         value = float(value)
@@ -131,37 +190,49 @@ class Controls:
             return float(g.k_f)
         return float(getattr(g, name)[0])
 
-    async def _on_law(self, _event=None) -> None:
+    async def _on_law(self, event=None) -> None:
         law = self.law.value
-        if law not in ("hvfc", "pvfc"):
-            self.refuse(f"law: {law!r}")
+        if law not in LAW_NAMES:
+            self.refuse(f"law: {law!r}", getattr(event, "client", None))
             return
         self.runner.submit(lambda loop: setattr(loop, "law_name", law))
 
-    async def _on_mode(self, _event=None) -> None:
+    async def _on_mode(self, event=None) -> None:
         if self.mode.value == "ellipse":
-            self.runner.submit(start_ellipse)
+            if self.loop.ellipse is not None:  # already following one
+                return
+            pub = self.runner.latest()
+            center = pub.snapshot.p_d if pub is not None else self.loop.p_d_fixed
+            ellipse = page_ellipse(self.loop, center)
+            reason = (self.ellipse_admission(ellipse) if self.ellipse_admission is not None
+                      else None)
+            if reason:
+                self.refuse(f"ellipse: {reason}", getattr(event, "client", None))
+                self.mode.value = "click"
+                return
+            self.runner.submit(lambda loop: start_ellipse(loop, ellipse))
         elif self.mode.value == "click":
-            self.runner.submit(freeze_target)
+            self.runner.submit(lambda loop: loop.set_ellipse(None))
 
     async def _on_reset(self, _event=None) -> None:
         self._on_reset_hook()
         self.runner.reset()
 
-    async def _on_link(self, _event=None) -> None:
+    async def _on_link(self, event=None) -> None:
         link = self.link.value
         if link not in GRAB_LINKS:
-            self.refuse(f"gizmo link: {link!r}")
+            self.refuse(f"gizmo link: {link!r}", getattr(event, "client", None))
             return
         self.runner.select_link(link)
 
     # -- the status line -----------------------------------------------------------------
-    def show_status(self, pub: Published, refused: list[str], surface_normal) -> None:
+    def show_status(self, pub: Published, surface_normal) -> None:
+        refused = self.refused
         s = pub.snapshot
         zn = abs(float(s.zeta @ surface_normal))
         lines = [
             f"**t** {s.t:7.2f} s &nbsp; **real-time factor** {pub.rtf:4.2f}"
-            + (" &nbsp; **slower than real time**" if pub.behind else "")
+            + (" &nbsp; **slower than real time**" if pub.behind and not pub.paused else "")
             + (" &nbsp; **paused**" if pub.paused else ""),
             f"**pixel error** {np.linalg.norm(s.p_true - s.p_d):6.2f} px &nbsp; "
             f"**\\|F_e\\|** {np.linalg.norm(s.F_e):5.2f} N (f_d {s.f_d:.1f}) &nbsp; "
@@ -170,9 +241,19 @@ class Controls:
             f"marker {'seen' if s.p_meas is not None else '**lost**'}, "
             f"\\|zeta.n\\| {zn:.2f}",
         ]
+        if s.stopped:
+            lines.append(f"**SAFE STOP: {s.safety_reason}** (gravity compensation and joint "
+                         f"damping hold the arm; **reset** clears it)")
+        elif s.safety_active:
+            lines.append("safety acting: " + ", ".join(s.safety_active))
+        if s.vision_weight < 1.0 and not s.stopped:
+            lines.append(f"servoing faded to {s.vision_weight:.2f} (marker lost: the tip "
+                         f"holds its place, the force loop runs on)")
         if zn < GRAZING:
-            lines.append("**Warning:** the surface normal is nearly perpendicular to the "
-                         "line of sight; force control degrades here (Remark 2).")
+            lines.append(f"**Warning (Remark 2):** the line of sight grazes the surface "
+                         f"(\\|zeta.n\\| = {zn:.2f} < {GRAZING}): the force loop acts along "
+                         f"zeta, nearly tangent to it, so the contact force is barely "
+                         f"controlled and contact can flutter or be lost.")
         if refused:
             lines.append(f"last refused input: {refused[-1]}")
         self.status.content = "  \n".join(lines)

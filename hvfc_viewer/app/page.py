@@ -1,15 +1,19 @@
-"""The browser teleoperation page (viser): the scene mirror with the clickable camera
-image and the nullspace gizmo (`mirror`), the controls and status (`controls`), the live
-plots (`plots`), the record button (`recorder`).
+"""The browser teleoperation page (viser): the shared 3D scene and the nullspace gizmo
+(`mirror`), each browser's camera image, picture-in-picture or camera view (`views`), the
+controls, status and legend (`controls`), the live plots (`plots`), the record
+button (`recorder`).
 
 Threads: the `RealtimeRunner` thread owns the simulation; the page's callbacks (viser's
 event loop) only validate input and queue commands; a publisher thread turns the
-runner's latest `Published` record into scene and GUI updates at about 30 Hz. Every
-browser connected sees the same simulation and any of them can steer it.
+runner's latest `Published` record into scene and GUI updates at about 30 Hz and hands
+each new camera frame to every browser's image stream (`views`), which sends it when that
+browser has taken the previous one. Every browser connected sees the same simulation and
+any of them can steer it; a click's refusal is told to the browser that clicked.
 """
 
 from __future__ import annotations
 
+import math
 import pathlib
 import threading
 import time
@@ -18,18 +22,29 @@ import numpy as np
 import viser
 
 from ..rig.plant import Plant
+from ..rig.scene import ConfigError
 from ..sim.loop import Loop
 from ..sim.scenario import Scenario, load_scenario
+from ..sim.targets import check_ellipse
 from .controls import Controls
-from .mirror import IMAGE_NODE, SceneMirror
+from .mirror import SceneMirror, surface_hit
 from .plots import Plots
 from .realtime import RealtimeRunner
 from .recorder import DEFAULT_ROOT as DEFAULT_RECORDS
 from .recorder import Recorder
+from .views import IMAGE_NODE, Views
 
 __all__ = ["IMAGE_NODE", "App", "serve"]
 
 DEFAULT_SCENARIO = "default"  # a shipped scenario's name
+# Update rates of what every browser gets [1/s]. A browser without a GPU redraws the whole
+# page for every change and takes every message in once per frame, so these cost it
+# frames: the 3D scene at 15 Hz, the plots at 2.5 Hz (measured: with 30 and 10 Hz the page
+# drew fewer frames and showed fewer camera images). Each browser's camera image has its
+# own pace (`views`).
+SCENE_HZ = 15.0
+STATUS_HZ = 5.0
+PLOT_HZ = 2.5
 
 
 class App:
@@ -40,26 +55,45 @@ class App:
                  records_root: str | pathlib.Path = DEFAULT_RECORDS) -> None:
         self.scenario = scenario or load_scenario(DEFAULT_SCENARIO)
         plant = Plant(self.scenario.scene)
-        self.loop = Loop(self.scenario, vision="render", plant=plant, log=False)
+        # Vision reads the window around the last detection (as `hvfc run` does by default);
+        # the full frames the pages show are rendered as often as they take them.
+        self.loop = Loop(self.scenario, vision="render", plant=plant, log=False,
+                         readout="window")
         self.runner = RealtimeRunner(self.loop, realtime=realtime)
         self.server = viser.ViserServer(host=host, port=port, verbose=False)
         self.port = self.server.get_port()
-        self.refused: list[str] = []  # inputs refused, with the reason (newest last)
+        # The controls beside the 3D canvas, not over it: the picture-in-picture image and
+        # the scene stay in view, and a narrower canvas is cheaper to draw.
+        self.server.gui.main_panel.dock_right()
         self._stop = threading.Event()
         self._publisher: threading.Thread | None = None
         self._dragging = False
         self.mirror = SceneMirror(self.server, self.scenario, plant, self.loop.camera)
-        self.panel = self.mirror.panel
-        self.controls = Controls(self.server.gui, self.loop, self.runner, self.refuse,
+        self.controls = Controls(self.server.gui, self.loop, self.runner,
                                  on_reset=self._on_reset)
         self.plots = Plots(self.server.gui)
+        self.views = Views(self.server, self.loop.camera,
+                           math.radians(self.scenario.scene.camera.fovy_deg),
+                           gui_order=self.controls.view_order, refuse=self.refuse,
+                           want_frame=self.runner.want_frame)
+        self.server.scene.on_click()(self._on_scene_click)
         self.recorder = Recorder(self.server, self.runner, scenario_name, root=records_root)
-        self.mirror.image.on_click(self._on_image_click)
+        # Target admission (rig/reach.py) on the browsers' callbacks, from the arm's latest
+        # posture and the surface where it is now; its Pinocchio data is its own
+        self._admission_lock = threading.Lock()
+        self.controls.admission = self._admit_pixel
+        self.controls.ellipse_admission = self._admit_ellipse
         self.mirror.gizmo.on_update(self._on_drag)  # event.phase: "start", "update", "end"
 
     @property
+    def refused(self) -> list[str]:
+        """Inputs refused, with the reason (newest last)."""
+        return self.controls.refused
+
+    @property
     def images_sent(self) -> int:
-        return self.mirror.images_sent
+        """Camera frames sent, summed over the browsers."""
+        return sum(v.images_sent for v in self.views.all())
 
     # -- life cycle ----------------------------------------------------------------------
     def start(self) -> App:
@@ -75,20 +109,63 @@ class App:
             self._publisher.join(5.0)
             self._publisher = None
         self.recorder.close()  # a recording still running is saved
+        self.views.close()
         self.runner.stop()
         self.server.stop()
 
-    def refuse(self, reason: str) -> None:
-        self.refused.append(reason)
-        del self.refused[:-50]
+    def refuse(self, reason: str, client: viser.ClientHandle | None = None) -> None:
+        self.controls.refuse(reason, client)
+
+    # -- target admission ----------------------------------------------------------------
+    def _latest_pose(self) -> tuple[np.ndarray | None, np.ndarray | None]:
+        """(q, surface offset) of the latest published tick (None before the first)."""
+        pub = self.runner.latest()
+        if pub is None:
+            return None, None
+        return pub.snapshot.q, pub.snapshot.surface_offset
+
+    def _admit_pixel(self, u: float, v: float) -> str | None:
+        q, offset = self._latest_pose()
+        with self._admission_lock:
+            a = self.loop.admission.check((u, v), q_seed=q, surface_offset=offset)
+        return None if a.ok else a.reason
+
+    def _admit_ellipse(self, ellipse) -> str | None:
+        q, offset = self._latest_pose()
+        with self._admission_lock:
+            try:
+                check_ellipse(ellipse, self.loop.admission, q_seed=q, where="the ellipse",
+                              surface_offset=offset)
+            except ConfigError as exc:
+                return str(exc)
+        return None
 
     # -- the scene's inputs --------------------------------------------------------------
-    async def _on_image_click(self, event) -> None:
-        px = self.panel.pixel_from_ray(event.ray_origin, event.ray_direction)
-        if px is None:
-            self.refuse("click off the camera image")
+    async def _on_scene_click(self, event) -> None:
+        """A click anywhere in a browser's canvas: on its camera view's image, on its
+        picture-in-picture image, or on the surface in its orbit view; each sets p_d."""
+        client = event.client
+        view = self.views.get(event.client_id)
+        if view is None:
+            self.refuse("click from a browser that is not connected any more")
             return
-        self.controls.set_target(float(px[0]), float(px[1]))
+        px, where = view.pixel_from_click(event)
+        if where == "camera" and px is None:
+            self.refuse("click outside the camera image (on the letterbox)", client)
+            return
+        if px is None:  # the orbit view: the surface's top face under the click
+            hit, reason = surface_hit(self.scenario.scene.surface, event.ray_origin,
+                                      event.ray_direction, self._latest_pose()[1])
+            if hit is None:
+                self.refuse(f"click in the 3D view: {reason}", client)
+                return
+            p = self.loop.camera.project(hit)
+            if not self.loop.camera.in_image(p):
+                self.refuse("click in the 3D view: that point of the surface is outside "
+                            "the camera image", client)
+                return
+            px = p[:2]
+        self.controls.request_target(float(px[0]), float(px[1]), client)
 
     async def _on_drag(self, event) -> None:
         gizmo = self.mirror.gizmo
@@ -99,7 +176,7 @@ class App:
             self.runner.grab(link, None)
             return
         if not np.all(np.isfinite(pos)):
-            self.refuse("gizmo: non-finite position")
+            self.refuse("gizmo: non-finite position", event.client)
             return
         self._dragging = True
         self.runner.grab(link, pos)
@@ -110,7 +187,8 @@ class App:
 
     # -- publishing ----------------------------------------------------------------------
     def _publish_loop(self) -> None:
-        last_seq, next_plot, next_status = -1, 0.0, 0.0
+        last_seq, last_frame = -1, None
+        next_scene = next_plot = next_status = 0.0
         normal = self.scenario.scene.surface.normal
         while not self._stop.is_set():
             pub = self.runner.latest()
@@ -121,13 +199,23 @@ class App:
             now = time.perf_counter()
             try:
                 self.plots.record(pub.snapshot)
-                self.mirror.update(pub, self._dragging)
+                self.mirror.record(pub)
+                s = pub.snapshot
+                frame_key = (pub.image_seq, float(s.p_d[0]), float(s.p_d[1]))
+                if frame_key != last_frame:  # a new display frame, or a new target on it
+                    frame = self.mirror.camera_frame(pub)
+                    if frame is not None:
+                        self.views.offer(frame)
+                        last_frame = frame_key
+                if now >= next_scene or self._dragging:
+                    self.mirror.update(pub, self._dragging)
+                    next_scene = now + 1.0 / SCENE_HZ
                 if now >= next_status:
-                    self.controls.show_status(pub, self.refused, normal)
-                    next_status = now + 0.2
+                    self.controls.show_status(pub, normal)
+                    next_status = now + 1.0 / STATUS_HZ
                 if now >= next_plot:
                     self.plots.draw()
-                    next_plot = now + 0.1
+                    next_plot = now + 1.0 / PLOT_HZ
             except Exception as exc:  # the page must not take the simulation down
                 self.refuse(f"publisher: {type(exc).__name__}: {exc}")
             time.sleep(0.01)

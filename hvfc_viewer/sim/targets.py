@@ -19,11 +19,12 @@ def ellipse_points(target: TargetConfig, n: int = ELLIPSE_SAMPLES) -> np.ndarray
 
 
 def check_ellipse(target: TargetConfig, admission: TargetAdmission, q_seed=None,
-                  where: str = "target.ellipse_p1, target.ellipse_p2") -> None:
+                  where: str = "target.ellipse_p1, target.ellipse_p2",
+                  surface_offset=None) -> None:
     """Every sampled point of the ellipse admitted (IK warm-started along it)."""
     q = q_seed
     for k, px in enumerate(ellipse_points(target)):
-        a = admission.check(px, q)
+        a = admission.check(px, q, surface_offset)
         if not a.ok:
             raise ConfigError(f"{where}: the ellipse leaves the admissible set at pixel "
                               f"({px[0]:.0f}, {px[1]:.0f}) (point {k} of {ELLIPSE_SAMPLES}): "
