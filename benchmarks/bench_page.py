@@ -9,8 +9,9 @@ frame (each frame's end asks for the next), and the median time between frames i
 beside it, the CPU time per frame of chromium's renderer (the page's JavaScript) and of its
 GPU process (where SwiftShader rasterises the WebGL calls, on several threads).
 Each variant changes the page from the server (visibility of shared nodes, the lights'
-shadows, the camera view) as a user's page would get it. The page is loaded with viser's
-`?fixedDpr=0.75` so that every variant draws the same pixels (viser lowers a slow page's
+shadows, the environment map, the camera view) as a user's page would get it. The page
+is loaded with viser's `?fixedDpr=0.75` so that every variant draws the same pixels
+(viser lowers a slow page's
 pixel ratio by itself, to 0.75 here, at a moment of its choosing); `--dpr` adds the page
 as served at other pixel ratios (which the server cannot set). Prints one line per variant,
 with the machine's load average: other work on the same cores slows every figure.
@@ -143,6 +144,10 @@ def main() -> None:
             time.sleep(0.5)
             report("with the default lights' shadows", cost(page))
             app.server.scene.configure_default_lights(enabled=True, cast_shadow=False)
+            app.server.scene.configure_environment_map()  # viser's default lighting
+            time.sleep(1.0)
+            report("with viser's default environment map", cost(page))
+            app.server.scene.configure_environment_map(hdri=None)
             page.get_by_role("button", name=CAMERA_VIEW_LABEL).click()
             time.sleep(2.0)
             report("camera view", cost(page))
