@@ -11,10 +11,10 @@ GPU process (where SwiftShader rasterises the WebGL calls, on several threads).
 Each variant changes the page from the server (visibility of shared nodes, the lights'
 shadows, the environment map, the camera view) as a user's page would get it. The page
 is loaded with viser's `?fixedDpr=0.75` so that every variant draws the same pixels
-(viser lowers a slow page's
-pixel ratio by itself, to 0.75 here, at a moment of its choosing); `--dpr` adds the page
-as served at other pixel ratios (which the server cannot set). Prints one line per variant,
-with the machine's load average: other work on the same cores slows every figure.
+(viser lowers a slow page's pixel ratio by itself, to 0.75 here, at a moment of its
+choosing); `--dpr` adds the page as served at other pixel ratios (which the server cannot
+set). Prints one line per variant, with the machine's load average: other work on the same
+cores slows every figure.
 """
 
 from __future__ import annotations
