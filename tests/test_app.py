@@ -263,9 +263,9 @@ def test_picture_in_picture_follows_the_viewer_and_can_be_hidden(app, client_vie
     fov = view.client.camera.fov
     share = view.panel.render_height / (2 * ahead * math.tan(fov / 2))
     assert share == pytest.approx(PIP_SIZES["small"])
-    o, d = view.panel.ray_through_pixel(200.0, 100.0)
+    o, d = view.panel.ray_through_pixel(290.0, 215.0)
     client.click_scene(o, d)
-    wait_until(lambda: np.linalg.norm(app.loop.p_d_fixed - [200, 100]) < 1e-6)
+    wait_until(lambda: np.linalg.norm(app.loop.p_d_fixed - [290, 215]) < 1e-6)
     client.send_gui_value("camera image", "large")
     wait_until(lambda: view.panel.render_height / (2 * ahead * math.tan(fov / 2))
                == pytest.approx(PIP_SIZES["large"]), what="the large panel")
@@ -273,7 +273,7 @@ def test_picture_in_picture_follows_the_viewer_and_can_be_hidden(app, client_vie
     wait_until(lambda: client.scene_node(IMAGE_NODE).get("visible") is False,
                what="the panel hidden")
     n_refused = len(app.refused)
-    client.click_scene(*view.panel.ray_through_pixel(200.0, 100.0))  # not there any more
+    client.click_scene(*view.panel.ray_through_pixel(290.0, 215.0))  # not there any more
     wait_until(lambda: len(app.refused) > n_refused, what="the click to miss")
     assert client.messages(since=mark)
 
@@ -447,6 +447,7 @@ def test_a_click_the_tool_cannot_reach_is_refused_to_its_browser_and_the_arm_sta
         a.click_scene(*view_a.panel.ray_through_pixel(*target))
         wait_until(lambda: np.abs(app.loop.p_d_fixed - target).max() < 1e-6,
                    what="an admitted target first")
+        before = app.loop.p_d_fixed.copy()
         marks = a.mark(), b.mark()
         n_refused = len(app.refused)
         a.click_scene(*view_a.panel.ray_through_pixel(20.0, 20.0))
@@ -457,7 +458,7 @@ def test_a_click_the_tool_cannot_reach_is_refused_to_its_browser_and_the_arm_sta
         t0 = sim_time(app)
         wait_until(lambda: sim_time(app) > t0 + 0.5, what="the loop to run on")
         assert notifications(b, marks[1]) == []  # the other browser is not told
-        np.testing.assert_array_equal(app.loop.p_d_fixed, target)  # the target stayed
+        np.testing.assert_array_equal(app.loop.p_d_fixed, before)  # the target stayed
         s = app.runner.latest().snapshot
         assert not s.stopped and np.abs(s.tau).max() < 60.0  # no flailing at the limits
 

@@ -318,7 +318,8 @@ def test_replay_page_serves_seeks_steps_and_plays(headless):
             c.click_button(play)
             wait_until(lambda: page.shown_tick == pb.ticks - 1, what="the end")
             wait_until(lambda: not page.playing, what="a stop at the end")
-            assert c.gui_element(play)["props"]["label"] == "play"
+            wait_until(lambda: c.gui_element(play)["props"]["label"] == "play",
+                       what="the button to read play again")
         assert not page.errors, page.errors
     finally:
         page.stop()

@@ -1,52 +1,27 @@
-"""The 3D scene of the page, shared by every browser: a mirror of the simulation (robot,
-surface, camera, target, the F_e arrow, the line of sight zeta, the push) and the nullspace
-gizmo; the 2D overlays of the camera image; where a click ray meets the surface. It draws
-what the loop published; it never reads the plant's MjData. (The camera image itself is
-each browser's own: `views`.)
+"""The 3D scene of the page, shared by every browser: a mirror of the simulation (the
+robot, surface, camera, target, the F_e arrow and the line of sight zeta, drawn by
+`scene_nodes` as the replay draws them; the push) and the nullspace gizmo; the 2D overlays
+of the camera image; where a click ray meets the surface. It draws what the loop
+published; it never reads the plant's MjData. (The camera image itself is each browser's
+own: `views`.)
 """
 
 from __future__ import annotations
 
 import collections
-import math
 
 import cv2
 import numpy as np
-import trimesh
 import viser
 
 from ..rig.camera import PinholeCamera
-from ..rig.meshes import load_visual_meshes
 from ..rig.plant import Plant
 from ..rig.scene import SurfaceConfig
-from ..rig.world import FINGERS, VISUAL_LINKS
 from ..sim.scenario import Scenario
 from .realtime import Published
+from .scene_nodes import Overlays, add_robot, add_stage, pose_robot
 
-VIEW_POSITION = np.array([1.25, -1.75, 1.25])  # [m] the page's initial viewpoint
-VIEW_LOOK_AT = np.array([0.15, 0.20, 0.50])
-FORCE_ARROW_SCALE = 0.015  # [m/N]
 PATH_SECONDS = 3.0  # [s] of the tip's pixel path drawn on the camera image
-# A browser without a GPU draws the page with software WebGL, on cores it shares with the
-# simulation: every part of a frame counts (benchmarks/bench_page.py). The cost is mostly
-# per pixel shaded: no shadows, no environment map, a sparse floor grid, the surface in a
-# cheaper (toon) material; the robot as one mesh per link, decimated for the page further
-# than for the camera's renderer.
-NO_SHADOWS = dict(cast_shadow=False, receive_shadow=False)
-PAGE_MESH_FRACTION = 0.03  # share of the visual meshes' triangles the page draws (~5.8k)
-PAGE_MESH_MIN_FACES = 60  # per sub-mesh, so that the thin dark rings survive
-FLOOR_SIZE, FLOOR_CELL = 2.0, 0.5  # [m] the floor's grid lines (few: each costs pixels)
-FLOOR_CENTER = (0.4, 0.1)  # [m] under the robot and the surface
-AMBIENT_LIGHT = 1.2  # intensity of the ambient light that stands in for the environment map
-
-
-def mat_to_wxyz(R: np.ndarray) -> np.ndarray:
-    """Rotation matrix -> quaternion (w, x, y, z), the order of MuJoCo and viser."""
-    import mujoco
-
-    q = np.zeros(4)
-    mujoco.mju_mat2Quat(q, np.ascontiguousarray(R, dtype=float).ravel())
-    return q
 
 
 def surface_hit(surface: SurfaceConfig, origin, direction,
@@ -74,31 +49,6 @@ def surface_hit(surface: SurfaceConfig, origin, direction,
     return hit, ""
 
 
-def floor_lines(size: float, cell: float, center_xy) -> np.ndarray:
-    """(N, 2, 3) segments [m] of a square grid on the floor (z = 0) around `center_xy`."""
-    n = int(round(size / cell))
-    ticks = (np.arange(n + 1) * cell - 0.5 * size)
-    cx, cy = center_xy
-    lo, hi = -0.5 * size, 0.5 * size
-    along_y = [[(cx + t, cy + lo, 0.0), (cx + t, cy + hi, 0.0)] for t in ticks]
-    along_x = [[(cx + lo, cy + t, 0.0), (cx + hi, cy + t, 0.0)] for t in ticks]
-    return np.array(along_y + along_x)
-
-
-def link_mesh(parts, yaw: float) -> trimesh.Trimesh:
-    """One link's coloured sub-meshes as one mesh with vertex colours (one draw call),
-    turned by `yaw` [rad] about the link's z (the right finger)."""
-    Rz = np.array([[math.cos(yaw), -math.sin(yaw), 0.0],
-                   [math.sin(yaw), math.cos(yaw), 0.0], [0.0, 0.0, 1.0]])
-    meshes = []
-    for vm in parts:
-        mesh = trimesh.Trimesh(vm.vertices @ Rz.T, vm.faces, process=False)
-        rgba = np.array([round(255 * c) for c in vm.rgba], np.uint8)
-        mesh.visual.vertex_colors = np.tile(rgba, (len(vm.vertices), 1))
-        meshes.append(mesh)
-    return trimesh.util.concatenate(meshes)
-
-
 def draw_overlays(image: np.ndarray, p_meas, p_d, path) -> np.ndarray:
     """The camera frame with the detected marker, the target and the recent pixel path."""
     out = image.copy()
@@ -124,81 +74,23 @@ class SceneMirror:
         self.server, self.scenario, self.camera = server, scenario, camera
         self.path: collections.deque = collections.deque()  # (t [s], pixel), oldest first
         scene = server.scene
-        # Drawn with software WebGL, the default lights' shadow maps and the environment
-        # map's image-based lighting cost more per frame than the whole scene: direct
-        # lights and an ambient term instead (nothing here casts a shadow).
-        scene.configure_default_lights(enabled=True, cast_shadow=False)
-        scene.configure_environment_map(hdri=None)
-        scene.add_light_ambient("/lights/ambient", intensity=AMBIENT_LIGHT)
-        # the floor as grid lines (thin quads) rather than viser's grid, a shaded plane
-        scene.add_line_segments("/floor", floor_lines(FLOOR_SIZE, FLOOR_CELL, FLOOR_CENTER),
-                                colors=(190, 190, 190), thickness=1.0,
-                                thickness_units="screen")
-        m = plant.model
-        self._body_ids: dict[str, int] = {}
-        self._body_frames: dict[str, viser.FrameHandle] = {}
-        meshes = load_visual_meshes(PAGE_MESH_FRACTION, PAGE_MESH_MIN_FACES)
-        placements = [(body, key, 0.0) for key, body in VISUAL_LINKS.items()]
-        placements += [(body, "finger", yaw) for body, yaw in FINGERS.items()]
-        for body, key, yaw in placements:
-            bid = m.body(body).id
-            self._body_ids[body] = bid
-            frame = scene.add_frame(f"/robot/{body}", show_axes=False)
-            self._body_frames[body] = frame
-            scene.add_mesh_trimesh(f"/robot/{body}/mesh", link_mesh(meshes[key], yaw),
-                                   **NO_SHADOWS)
-        surf = scenario.scene.surface
-        R_s = surf.rotation
-        self._surface_offset = np.zeros(3)  # as last drawn (a scripted surface motion)
-        self._surface = scene.add_box("/surface", color=(150, 160, 140), material="toon3",
-                                      **NO_SHADOWS,
-                                      dimensions=(surf.size[0], surf.size[1], 0.01),
-                                      position=np.array(surf.point) - 0.005 * R_s[:, 2],
-                                      wxyz=mat_to_wxyz(R_s))
-        scene.add_camera_frustum("/eth_camera",
-                                 fov=math.radians(scenario.scene.camera.fovy_deg),
-                                 aspect=camera.width / camera.height, scale=0.12,
-                                 color=(40, 40, 40), position=camera.position,
-                                 wxyz=mat_to_wxyz(camera.cRb.T))
-        self._tool = scene.add_icosphere("/tool_tip", radius=0.014, color=(230, 20, 20))
-        self._target = scene.add_icosphere("/target", radius=0.01, color=(255, 220, 0))
-        self._force = scene.add_arrows("/force", points=np.zeros((1, 2, 3)),
-                                       colors=(255, 120, 0), shaft_radius=0.004,
-                                       head_radius=0.01, head_length=0.02)
-        self._zeta = scene.add_line_segments("/line_of_sight", points=np.zeros((1, 2, 3)),
-                                             colors=(60, 140, 255), thickness=2.0,
-                                             thickness_units="screen")
+        add_stage(server)
+        self._frames = add_robot(scene, plant.model)
+        self.overlays = Overlays(scene, scenario.scene.surface, camera,
+                                 scenario.scene.camera.fovy_deg)
         self._push = scene.add_arrows("/push", points=np.zeros((1, 2, 3)),
                                       colors=(200, 0, 200), shaft_radius=0.004,
                                       head_radius=0.01, head_length=0.02, visible=False)
-        grab = plant.data.xipos[m.body("panda_link5").id].copy()
+        grab = plant.data.xipos[plant.model.body("panda_link5").id].copy()
         self.gizmo = scene.add_transform_controls("/gizmo", scale=0.15,
                                                   disable_rotations=True, position=grab)
-        server.initial_camera.position = VIEW_POSITION
-        server.initial_camera.look_at = VIEW_LOOK_AT
 
     def update(self, pub: Published, dragging: bool) -> None:
         """Move the scene to `pub`; the gizmo follows the grab point unless it is dragged."""
         s = pub.snapshot
-        cam, surf = self.camera, self.scenario.scene.surface
-        point = np.array(surf.point) + s.surface_offset
-        target = cam.ray_plane_intersection(s.p_d, point, surf.normal)
-        moved = not np.array_equal(s.surface_offset, self._surface_offset)
-        far = s.x + 0.25 * s.zeta
         with self.server.atomic():
-            for body, frame in self._body_frames.items():
-                bid = self._body_ids[body]
-                frame.position = pub.body_pos[bid]
-                frame.wxyz = pub.body_quat[bid]
-            if moved:
-                self._surface.position = point - 0.005 * surf.normal
-                self._surface_offset = s.surface_offset.copy()
-            self._tool.position = s.x
-            self._target.visible = target is not None
-            if target is not None:
-                self._target.position = target
-            self._force.points = np.array([[s.x, s.x + FORCE_ARROW_SCALE * s.F_e]])
-            self._zeta.points = np.array([[cam.position, far]])
+            pose_robot(self._frames, pub.body_pos, pub.body_quat)
+            self.overlays.show(s.x, s.F_e, s.zeta, s.p_d, s.surface_offset)
             if pub.grab_point is not None and not dragging:
                 self.gizmo.position = pub.grab_point
             push = np.linalg.norm(pub.spring_force) > 1e-9

@@ -29,7 +29,7 @@ from ..sim.targets import check_ellipse
 from .controls import Controls
 from .mirror import SceneMirror, surface_hit
 from .plots import Plots
-from .realtime import RealtimeRunner
+from .realtime import RealtimeRunner, serve_until_interrupted
 from .recorder import DEFAULT_ROOT as DEFAULT_RECORDS
 from .recorder import Recorder
 from .views import IMAGE_NODE, Views
@@ -228,11 +228,4 @@ def serve(scenario_path=None, host: str = "127.0.0.1", port: int = 8080,
     scenario = load_scenario(name)
     app = App(scenario, host=host, port=port, scenario_name=str(name),
               records_root=records_root).start()
-    print(f"hvfc_viewer: http://{host}:{app.port}  (Ctrl-C to stop)", flush=True)
-    try:
-        while True:
-            time.sleep(1.0)
-    except KeyboardInterrupt:
-        pass
-    finally:
-        app.stop()
+    serve_until_interrupted(app, f"hvfc_viewer: http://{host}:{app.port}  (Ctrl-C to stop)")

@@ -233,3 +233,17 @@ class RealtimeRunner:
                 ahead = loop.plant.time - (sim0 + (time.perf_counter() - wall0))
                 if ahead > 0:
                     time.sleep(ahead)
+
+
+def serve_until_interrupted(page, banner: str) -> None:
+    """Print `banner`, then block until Ctrl-C and stop `page` (a started App or
+    ReplayPage: anything with `stop()`), whatever ends the wait."""
+    print(banner, flush=True)
+    try:
+        while True:
+            time.sleep(1.0)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        page.stop()
+

@@ -24,7 +24,8 @@ import viser
 
 from ..sim.record import Record, load_record
 from ..study.playback import Playback
-from .mirror import PATH_FRAMES, draw_overlays
+from .mirror import PATH_SECONDS, draw_overlays
+from .realtime import serve_until_interrupted
 from .replay_scene import ReplayPlots, ReplayScene
 
 SPEEDS = {"0.25x": 0.25, "0.5x": 0.5, "1x": 1.0, "2x": 2.0, "4x": 4.0}
@@ -41,6 +42,8 @@ class ReplayPage:
                  port: int = 8080) -> None:
         self.record = record if isinstance(record, Record) else load_record(record)
         self.playback = Playback(self.record)  # the player thread's alone once started
+        # the recent pixel path the live page draws (PATH_SECONDS), in camera frames
+        self._path_frames = max(1, round(PATH_SECONDS * self.playback.scenario.scene.camera.fps))
         pb = self.playback
         self.server = viser.ViserServer(host=host, port=port, verbose=False)
         self.port = self.server.get_port()
@@ -233,7 +236,8 @@ class ReplayPage:
         self.scene.show(tick, poses)
         p_meas = log["p_meas"][tick]
         self.image.image = draw_overlays(self._frame, None if np.isnan(p_meas).any() else p_meas,
-                                         log["p_d"][tick], pb.path_before(tick, PATH_FRAMES))
+                                         log["p_d"][tick],
+                                         pb.path_before(tick, self._path_frames))
         self.images_sent += 1
         time_s = pb.time_of(tick)
         if slider:
@@ -262,12 +266,5 @@ class ReplayPage:
 def replay(record_path, host: str = "127.0.0.1", port: int = 8080) -> None:
     """Serve the replay of the record at `record_path` until interrupted (Ctrl-C)."""
     page = ReplayPage(load_record(record_path), host=host, port=port).start()
-    print(f"hvfc replay: {page.record.folder} at http://{host}:{page.port}  (Ctrl-C to stop)",
-          flush=True)
-    try:
-        while True:
-            time.sleep(1.0)
-    except KeyboardInterrupt:
-        pass
-    finally:
-        page.stop()
+    serve_until_interrupted(
+        page, f"hvfc replay: {page.record.folder} at http://{host}:{page.port}  (Ctrl-C to stop)")

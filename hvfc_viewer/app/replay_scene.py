@@ -10,82 +10,33 @@ import math
 import numpy as np
 import viser
 
-from ..rig.meshes import load_visual_meshes
-from ..rig.world import FINGERS, VISUAL_LINKS
 from ..study.playback import BodyPoses, Playback
-from .mirror import FORCE_ARROW_SCALE, NO_SHADOWS, VIEW_LOOK_AT, VIEW_POSITION, mat_to_wxyz
+from .scene_nodes import Overlays, add_robot, add_stage, pose_robot
 
 PLOT_POINTS = 1500  # samples per plotted series (every k-th tick of the record)
-ZETA_LENGTH = 0.25  # [m] the line of sight drawn beyond the tool tip
 CURSOR_OFF, CURSOR_ON = -1.0, 2.0  # the cursor series, on its scale from 0 to 1
 
 
 class ReplayScene:
     """The 3D scene, built once from the record's scenario and the playback's plant model,
-    moved to a tick by `show` (same node names as the live page)."""
+    moved to a tick by `show` (the live page's nodes, `scene_nodes`)."""
 
     def __init__(self, server: viser.ViserServer, playback: Playback) -> None:
         self.server, self.pb = server, playback
         sc = playback.scenario
         self.camera = playback.camera
-        scene = server.scene
-        scene.add_grid("/floor", width=3.0, height=3.0, cell_size=0.25, plane="xy",
-                       position=(0.3, 0.0, 0.0))
-        m = playback.plant.model
-        self._bodies: dict[int, viser.FrameHandle] = {}
-        meshes = load_visual_meshes()
-        placements = [(body, key, 0.0) for key, body in VISUAL_LINKS.items()]
-        placements += [(body, "finger", yaw) for body, yaw in FINGERS.items()]
-        for body, key, yaw in placements:
-            frame = scene.add_frame(f"/robot/{body}", show_axes=False)
-            self._bodies[m.body(body).id] = frame
-            Rz = np.array([[math.cos(yaw), -math.sin(yaw), 0.0],
-                           [math.sin(yaw), math.cos(yaw), 0.0], [0.0, 0.0, 1.0]])
-            for vm in meshes[key]:
-                rgb = tuple(int(255 * c) for c in vm.rgba[:3])
-                scene.add_mesh_simple(f"/robot/{body}/{vm.name}", vm.vertices @ Rz.T,
-                                      vm.faces, color=rgb, flat_shading=False, **NO_SHADOWS)
-        surf = sc.scene.surface
-        self._surface_point = np.array(surf.point, float)
-        self._surface_normal = surf.normal
-        self._surface = scene.add_box("/surface", color=(150, 160, 140), **NO_SHADOWS,
-                                      dimensions=(surf.size[0], surf.size[1], 0.01),
-                                      position=self._surface_point - 0.005 * surf.normal,
-                                      wxyz=mat_to_wxyz(surf.rotation))
-        cam = self.camera
-        scene.add_camera_frustum("/eth_camera", fov=math.radians(sc.scene.camera.fovy_deg),
-                                 aspect=cam.width / cam.height, scale=0.12, color=(40, 40, 40),
-                                 position=cam.position, wxyz=mat_to_wxyz(cam.cRb.T))
-        self._tool = scene.add_icosphere("/tool_tip", radius=0.014, color=(230, 20, 20))
-        self._target = scene.add_icosphere("/target", radius=0.01, color=(255, 220, 0))
-        self._force = scene.add_arrows("/force", points=np.zeros((1, 2, 3)),
-                                       colors=(255, 120, 0), shaft_radius=0.004,
-                                       head_radius=0.01, head_length=0.02)
-        self._zeta = scene.add_line_segments("/line_of_sight", points=np.zeros((1, 2, 3)),
-                                             colors=(60, 140, 255), thickness=2.0,
-                                             thickness_units="screen")
-        server.initial_camera.position = VIEW_POSITION
-        server.initial_camera.look_at = VIEW_LOOK_AT
+        add_stage(server)
+        self._frames = add_robot(server.scene, playback.plant.model)
+        self.overlays = Overlays(server.scene, sc.scene.surface, self.camera,
+                                 sc.scene.camera.fovy_deg)
 
     def show(self, tick: int, poses: BodyPoses) -> None:
         """Move the scene to `tick` (its body poses from `Playback.body_poses`)."""
         log = self.pb.log
-        offset = log["surface_offset"][tick]
-        point = self._surface_point + offset
-        target = self.camera.ray_plane_intersection(log["p_d"][tick], point,
-                                                    self._surface_normal)
-        x, F_e, zeta = poses.tool, log["F_e"][tick], log["zeta"][tick]
         with self.server.atomic():
-            for bid, frame in self._bodies.items():
-                frame.position = poses.pos[bid]
-                frame.wxyz = poses.quat[bid]
-            self._surface.position = point - 0.005 * self._surface_normal
-            self._tool.position = x
-            self._target.visible = target is not None
-            if target is not None:
-                self._target.position = target
-            self._force.points = np.array([[x, x + FORCE_ARROW_SCALE * F_e]])
-            self._zeta.points = np.array([[self.camera.position, x + ZETA_LENGTH * zeta]])
+            pose_robot(self._frames, poses.pos, poses.quat)
+            self.overlays.show(poses.tool, log["F_e"][tick], log["zeta"][tick],
+                               log["p_d"][tick], log["surface_offset"][tick])
 
 
 def _scales(duration: float) -> dict:

@@ -68,6 +68,7 @@ class ClientView:
         self._frame_seq = 0
         self._closed = False
         self.mode = "orbit"  # or "camera"
+        self._left = 0  # how many times the camera view was left (the stream checks it)
         self.pip_size = "small"
         self.saved: ViewerPose | None = None  # the orbit pose to return to
         self.letterbox = Letterbox.fit(self.W, self.H, self._aspect())
@@ -150,6 +151,7 @@ class ClientView:
             if self.mode != "camera":
                 return
             self.mode = "orbit"
+            self._left += 1
             saved, self.saved = self.saved, None
         with self.client.atomic():
             for node in self._hidden:
@@ -264,10 +266,14 @@ class ClientView:
     def _show(self, frame: np.ndarray) -> bool:
         """Send `frame` the way this browser shows it now; False if it shows none."""
         with self._lock:
-            mode, box, size = self.mode, self.letterbox, self.pip_size
+            mode, box, size, left = self.mode, self.letterbox, self.pip_size, self._left
         if mode == "camera":
             self.client.scene.set_background_image(box.pad(frame), format="jpeg",
                                                    jpeg_quality=JPEG_QUALITY)
+            with self._lock:
+                late = self._left != left
+            if late:  # the view was left while this image was on its way: take it back
+                self.client.scene.set_background_image(None)
             return True
         if size == "hidden":
             return False
