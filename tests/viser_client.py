@@ -53,7 +53,7 @@ import socket
 import threading
 import time
 from collections import Counter
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Collection, Sequence
 from typing import Any
 
 import msgpack
@@ -213,6 +213,7 @@ class ViserTestClient:
         camera: dict[str, Any] | None = None,
         wait_for_replay: bool = True,
         answer_storage: bool = True,
+        unlogged: Collection[str] = (),
     ) -> None:
         self.url = f"ws://{host}:{port}"
         self.timeout = timeout
@@ -223,6 +224,9 @@ class ViserTestClient:
         self._closed_info: str | None = None  # set once the connection is gone
         self._closing = False
         self._answer_storage = answer_storage
+        # Message types applied to the GUI / scene state but not kept in the receive log
+        # (a long-running client: the stream of updates would grow it without bound).
+        self._unlogged = frozenset(unlogged)
         self._decompressor = zstandard.ZstdDecompressor()
         # Reduced state (updated by the receiver thread, under self._cond).
         self._gui: dict[str, Message] = {}  # uuid -> create message with updates applied
@@ -304,7 +308,8 @@ class ViserTestClient:
                 with self._cond:
                     self._frames += 1
                     for m in messages:
-                        self._log.append(m)
+                        if m.get("type") not in self._unlogged:
+                            self._log.append(m)
                         self._apply(m)
                     self._cond.notify_all()
                 if self._answer_storage:
@@ -490,6 +495,18 @@ class ViserTestClient:
         uuid = self.gui_id(label_or_id, timeout)
         with self._cond:
             return copy.deepcopy(self._gui[uuid])
+
+    def find_gui(self, predicate: Callable[[Message], bool]) -> Message | None:
+        """A copy of the first GUI element (create message with updates applied) for
+        which ``predicate`` is true, or None."""
+        with self._cond:
+            for m in self._gui.values():
+                try:
+                    if predicate(m):
+                        return copy.deepcopy(m)
+                except (KeyError, IndexError, TypeError):
+                    pass
+        return None
 
     def _effective_variant(self, name: str) -> Message | None:
         # The browser's display rule: real client > real broadcast > virtual client >

@@ -1,0 +1,231 @@
+"""Soak: a server left running, with a scripted user clicking a new target every 3 s.
+
+    python benchmarks/soak.py --minutes M [--port P] [--period 3] [--scenario NAME]
+                              [--seed 0] [--tolerance 3] [--verbose]
+
+Starts `hvfc serve` in a process of its own (on port P; a free one by default) and
+connects a headless websocket client (tests/viser_client.py) that keeps the camera image
+streaming to it, as a browser would. Every `period` seconds the client clicks a new target:
+the surface, in the 3D view, at the point whose camera pixel is the target (a click ray
+aimed down the camera's line of sight through that pixel, so the page sets p_d to it).
+Targets are a random walk, 4-12 px a step (STEP_PX), over pixels the target admission (the page's
+own check, rig/reach.py) accepts; a click the page refuses anyway is counted apart.
+
+Read from the page's status line, as a user reads it: the pixel error |p_true - p_d| and
+the real-time factor (over the last second). A target counts as reached when the last
+pixel error shown before the next click is below `tolerance`. The server's resident memory
+is read from /proc: at the first click (the server up, the client connected, the first
+frame streamed) and at the end.
+
+The last line printed is a JSON object: targets, reached, refused, rss_start_MB,
+rss_end_MB, rss_max_MB, rtf_min, rtf_mean, pixel_error_max (over the targets' final
+readings) and minutes.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import pathlib
+import re
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent.parent / "tests"))
+
+import numpy as np  # noqa: E402
+from viser_client import ViserTestClient, free_port  # noqa: E402
+
+from hvfc_viewer.rig.camera import PinholeCamera  # noqa: E402
+from hvfc_viewer.rig.reach import TargetAdmission  # noqa: E402
+from hvfc_viewer.sim.scenario import load_scenario  # noqa: E402
+
+# [px] the random walk's step. With the default gains the image loop's time constant is
+# about 1.45 s: a 20 px step comes within 3 px in 2.7-2.9 s, a 15 px one in about 2.4 s;
+# the last reading before the next click must be within 3 px.
+STEP_PX = (4.0, 12.0)
+SAMPLE_S = 0.1  # [s] how often the status line is read
+# Streams of state updates: applied to the client's view of the page, not kept in its log.
+UNLOGGED = ("GuiUpdateMessage", "SceneNodeUpdateMessage", "SetPositionMessage",
+            "SetOrientationMessage", "SetSceneNodeVisibilityMessage",
+            "SetBackgroundImageMessage", "LocalStorageGetItemRequestMessage")
+PIXEL_ERROR = re.compile(r"\*\*pixel error\*\*\s+([0-9.]+) px")
+RTF = re.compile(r"\*\*real-time factor\*\*\s+([0-9.]+)")
+SIM_TIME = re.compile(r"\*\*t\*\*\s+([0-9.]+) s")
+SETTLE_S = 2.0  # [s] of simulated time before the first click (the loop's first second)
+
+
+def rss_mb(pid: int) -> float:
+    """[MB] resident memory of process `pid`."""
+    for line in pathlib.Path(f"/proc/{pid}/status").read_text().splitlines():
+        if line.startswith("VmRSS:"):
+            return int(line.split()[1]) / 1024.0
+    raise RuntimeError(f"no VmRSS for process {pid}")
+
+
+def wait_for_port(port: int, proc: subprocess.Popen, timeout: float = 180.0) -> None:
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < timeout:
+        if proc.poll() is not None:
+            raise RuntimeError(f"the server exited with code {proc.returncode}")
+        try:
+            with socket.create_connection(("127.0.0.1", port), timeout=1.0):
+                return
+        except OSError:
+            time.sleep(0.5)
+    raise TimeoutError(f"the server did not listen on port {port} within {timeout} s")
+
+
+class Targets:
+    """A random walk over admitted pixels."""
+
+    def __init__(self, scenario, seed: int) -> None:
+        cam = scenario.scene.camera
+        self.camera = PinholeCamera.from_pose(cam.position, cam.look_at, cam.fovy_deg,
+                                              cam.width, cam.height)
+        self.surface = scenario.scene.surface
+        self.admission = TargetAdmission(scenario.scene, self.camera)
+        self.rng = np.random.default_rng(seed)
+        self.q = np.radians(np.array(scenario.scene.q0_deg, float))
+        start = scenario.target.pixel
+        if start is None:
+            start = (self.camera.width / 2, self.camera.height / 2)
+        self.pixel = np.array(start, float)
+
+    def next(self) -> np.ndarray:
+        for _ in range(500):
+            angle = self.rng.uniform(0.0, 2.0 * math.pi)
+            step = self.rng.uniform(*STEP_PX)
+            p = self.pixel + step * np.array([math.cos(angle), math.sin(angle)])
+            a = self.admission.check(p, q_seed=self.q)
+            if a.ok:
+                self.pixel, self.q = p, a.q
+                return p
+        raise RuntimeError(f"no admitted pixel within {STEP_PX[1]} px of {self.pixel}")
+
+    def click_ray(self, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """A 3D-view click ray that meets the surface's top face where pixel p sees it."""
+        x = self.camera.ray_plane_intersection(p, self.surface.point, self.surface.normal)
+        if x is None:
+            raise RuntimeError(f"the ray through {p} misses the surface's plane")
+        d = self.camera.ray(p)
+        return x - 0.2 * d, d
+
+
+def status(client: ViserTestClient) -> tuple[float, float, float] | None:
+    """(pixel error [px], real-time factor, t [s]) from the status line, or None."""
+    m = client.find_gui(lambda g: "pixel error" in g["props"]["_markdown"])
+    if m is None:
+        return None
+    text = m["props"]["_markdown"]
+    e, r, t = PIXEL_ERROR.search(text), RTF.search(text), SIM_TIME.search(text)
+    if e is None or r is None or t is None:
+        return None
+    return float(e.group(1)), float(r.group(1)), float(t.group(1))
+
+
+def soak(minutes: float, port: int, period: float, scenario_name: str, seed: int,
+         tolerance: float, verbose: bool = False) -> dict:
+    scenario = load_scenario(scenario_name)
+    targets = Targets(scenario, seed)
+    records = tempfile.mkdtemp(prefix="hvfc-soak-")
+    cmd = [sys.executable, "-m", "hvfc_viewer.cli", "serve", "--port", str(port),
+           "--scenario", scenario_name, "--records", records]
+    log = open(pathlib.Path(records) / "server.log", "w")  # noqa: SIM115 (closed below)
+    server = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT)
+    try:
+        wait_for_port(port, server)
+        with ViserTestClient(port, timeout=60.0, unlogged=UNLOGGED) as client:
+            t_wait = time.monotonic()
+            while (s := status(client)) is None or s[2] < SETTLE_S:
+                if time.monotonic() - t_wait > 60.0:
+                    raise TimeoutError(f"the page's status line did not reach t = "
+                                       f"{SETTLE_S} s within 60 s")
+                time.sleep(SAMPLE_S)
+            n_targets = n_reached = n_refused = 0
+            finals, rtfs, rss_samples = [], [], []
+            rss_start = None
+            t_end = time.monotonic() + 60.0 * minutes
+            t_report = time.monotonic() + 60.0
+            while time.monotonic() < t_end:
+                p = targets.next()
+                mark = client.mark()
+                client.click_scene(*targets.click_ray(p))
+                t_click = time.monotonic()
+                if rss_start is None:
+                    rss_start = rss_mb(server.pid)
+                last = None
+                while time.monotonic() - t_click < period:
+                    time.sleep(SAMPLE_S)
+                    s = status(client)
+                    if s is not None:
+                        last = s
+                        rtfs.append(s[1])
+                refused = client.messages("NotificationShowMessage", since=mark)
+                if refused:
+                    n_refused += 1
+                    targets.pixel = p  # (the walk goes on from where the page left p_d)
+                    continue
+                n_targets += 1
+                error = last[0] if last is not None else math.inf
+                finals.append(error)
+                n_reached += int(error < tolerance)
+                if verbose:
+                    print(f"target ({p[0]:.1f}, {p[1]:.1f}): {error:.2f} px", flush=True)
+                if time.monotonic() >= t_report:
+                    t_report += 60.0
+                    rss_samples.append(rss_mb(server.pid))
+                    print(f"{(time.monotonic() - t_end) / 60 + minutes:6.1f} min: "
+                          f"{n_reached}/{n_targets} reached, {n_refused} refused, "
+                          f"rss {rss_samples[-1]:.0f} MB, rtf min {min(rtfs):.3f}",
+                          flush=True)
+            rss_end = rss_mb(server.pid)
+        if server.poll() is not None:
+            raise RuntimeError(f"the server exited with code {server.returncode}; its "
+                               f"output: {log.name}")
+    finally:
+        if server.poll() is None:
+            server.send_signal(signal.SIGINT)
+            try:
+                server.wait(timeout=30)
+            except subprocess.TimeoutExpired:
+                server.kill()
+                server.wait()
+        log.close()
+    return {
+        "targets": n_targets, "reached": n_reached, "refused": n_refused,
+        "rss_start_MB": round(rss_start, 1), "rss_end_MB": round(rss_end, 1),
+        "rss_max_MB": round(max(rss_samples + [rss_start, rss_end]), 1),
+        "rtf_min": round(min(rtfs), 3), "rtf_mean": round(float(np.mean(rtfs)), 4),
+        "pixel_error_max": round(max(finals), 2) if finals else None,
+        "minutes": minutes,
+    }
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--minutes", type=float, required=True)
+    ap.add_argument("--port", type=int, default=None, help="default: a free port")
+    ap.add_argument("--period", type=float, default=3.0, help="[s] between clicks")
+    ap.add_argument("--scenario", default="default")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--tolerance", type=float, default=3.0, help="[px] reached within")
+    ap.add_argument("--verbose", action="store_true", help="print each target's error")
+    args = ap.parse_args(argv)
+    if not args.minutes > 0:
+        ap.error("--minutes must be positive")
+    result = soak(args.minutes, args.port or free_port(), args.period, args.scenario,
+                  args.seed, args.tolerance, args.verbose)
+    print(json.dumps(result), flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,29 @@
+"""The soak benchmark (benchmarks/soak.py) for two minutes: a server in a process of its
+own, a scripted client clicking a new admitted target every 3 s. Every target is reached
+within 3 px before the next click, none is refused, and the server's memory stays flat."""
+
+import json
+import pathlib
+import subprocess
+import sys
+
+import pytest
+
+SOAK = pathlib.Path(__file__).resolve().parent.parent / "benchmarks" / "soak.py"
+MINUTES = 2.0
+
+
+@pytest.mark.slow
+def test_two_minute_soak_reaches_every_target_with_flat_memory():
+    out = subprocess.run([sys.executable, str(SOAK), "--minutes", str(MINUTES)],
+                         capture_output=True, text=True, timeout=60 * MINUTES + 240)
+    assert out.returncode == 0, out.stderr[-3000:]
+    result = json.loads(out.stdout.strip().splitlines()[-1])
+    assert set(result) >= {"targets", "reached", "rss_start_MB", "rss_end_MB", "rtf_min"}
+    # one click every 3 s for two minutes (the last window may be cut short)
+    assert result["targets"] >= 39, result
+    assert result["refused"] == 0, result
+    assert result["reached"] == result["targets"], result
+    assert result["pixel_error_max"] < 3.0, result
+    assert result["rss_end_MB"] < 1.10 * result["rss_start_MB"], result
+    assert result["rtf_min"] > 0.0, result
