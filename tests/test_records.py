@@ -347,7 +347,13 @@ def test_page_recorder_writes_a_record_that_replays(tmp_path):
             c.click_button(button)
             c.wait_for(lambda m: m["type"] == "GuiUpdateMessage" and m["uuid"] == button
                        and m["updates"].get("label") == STOP_LABEL, since=mark)
-            wait_until(lambda: loop.recording, what="the loop to record")
+            try:
+                wait_until(lambda: loop.recording, what="the loop to record")
+            except TimeoutError as exc:  # say what the loop thread was doing
+                pub = runner.latest()
+                raise AssertionError(f"{exc}: loop thread alive {runner.alive()}, t = "
+                                     f"{loop.plant.time:.3f} s, errors {runner.errors}, "
+                                     f"paused {pub and pub.paused}") from exc
             t_start = loop.plant.time
             wait_until(lambda: loop.plant.time > t_start + 0.3, what="0.3 s recorded")
             runner.submit(lambda lp: lp.set_target_pixel(330.0, 250.0))

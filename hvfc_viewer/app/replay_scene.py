@@ -77,7 +77,6 @@ class ReplayPlots:
                 self.plots[key] = gui.add_uplot(
                     self._data(key, 0.0), ({"label": "t [s]"}, *series, cursor), title=title,
                     aspect=2.0, scales=scales)
-        self.cursor_time = 0.0
 
     def _data(self, key: str, time_s: float) -> tuple[np.ndarray, ...]:
         """The plot's x and series with three points inserted at `time_s` (the series'
@@ -93,6 +92,5 @@ class ReplayPlots:
 
     def cursor(self, time_s: float) -> None:
         """Draw the cursor at record time `time_s` [s]."""
-        self.cursor_time = float(time_s)
         for key, plot in self.plots.items():
             plot.data = self._data(key, time_s)

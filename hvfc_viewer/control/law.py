@@ -260,7 +260,6 @@ def pvfc(terms: DynamicsTerms, meas: Measurements, ref: References, gains: Gains
 
 
 LAWS = {"hvfc": hvfc, "pvfc": pvfc}  # the paper's two (the extended law: extended.py)
-PROJECTS_FORCE = {"hvfc": True, "pvfc": False}  # the one difference between the two laws
 # Every law the loop runs, by its id in the compiled step (layout.LAW_*)
 LAW_NAMES = layout.LAW_NAMES
 LAW_IDS = dict(zip(LAW_NAMES, (layout.LAW_HVFC, layout.LAW_PVFC, layout.LAW_EXTENDED),
