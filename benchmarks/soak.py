@@ -11,15 +11,16 @@ aimed down the camera's line of sight through that pixel, so the page sets p_d t
 Targets are a random walk, 4-12 px a step (STEP_PX), over pixels the target admission (the page's
 own check, rig/reach.py) accepts; a click the page refuses anyway is counted apart.
 
-Read from the page's status line, as a user reads it: the pixel error |p_true - p_d| and
-the real-time factor (over the last second). A target counts as reached when the last
-pixel error shown before the next click is below `tolerance`. The server's resident memory
-is read from /proc: at the first click (the server up, the client connected, the first
-frame streamed) and at the end.
+Read from the page's status line, as a user reads it: the pixel error |p_true - p_d|, p_d
+itself and the real-time factor (over the last second). Only readings whose p_d is the
+clicked target count for it. A target is reached when such a reading is below `tolerance`
+before the next click, and held when the last one before the next click still is. The
+server's resident memory is read from /proc: at the first click (the server up, the
+client connected, the first frame streamed) and at the end.
 
-The last line printed is a JSON object: targets, reached, refused, rss_start_MB,
-rss_end_MB, rss_max_MB, rtf_min, rtf_mean, pixel_error_max (over the targets' final
-readings) and minutes.
+The last line printed is a JSON object: targets, reached, held, refused, misses (the
+first few targets not reached, with their errors), rss_start_MB, rss_end_MB, rss_max_MB,
+rtf_min, rtf_mean, pixel_error_max (over the targets' last readings) and minutes.
 """
 
 from __future__ import annotations
@@ -56,7 +57,9 @@ SAMPLE_S = 0.1  # [s] how often the status line is read
 UNLOGGED = ("GuiUpdateMessage", "SceneNodeUpdateMessage", "SetPositionMessage",
             "SetOrientationMessage", "SetSceneNodeVisibilityMessage",
             "SetBackgroundImageMessage", "LocalStorageGetItemRequestMessage")
-PIXEL_ERROR = re.compile(r"\*\*pixel error\*\*\s+([0-9.]+) px")
+PIXEL_ERROR = re.compile(r"\*\*pixel error\*\*\s+([0-9.]+) px \(p_d ([-0-9.]+), ([-0-9.]+)\)")
+SAME_TARGET_PX = 0.2  # [px] a reading's p_d is the clicked target (it is shown to 0.1 px)
+MISSES_KEPT = 10
 RTF = re.compile(r"\*\*real-time factor\*\*\s+([0-9.]+)")
 SIM_TIME = re.compile(r"\*\*t\*\*\s+([0-9.]+) s")
 SETTLE_S = 2.0  # [s] of simulated time before the first click (the loop's first second)
@@ -119,8 +122,9 @@ class Targets:
         return x - 0.2 * d, d
 
 
-def status(client: ViserTestClient) -> tuple[float, float, float] | None:
-    """(pixel error [px], real-time factor, t [s]) from the status line, or None."""
+def status(client: ViserTestClient) -> tuple[float, float, float, np.ndarray] | None:
+    """(pixel error [px], real-time factor, t [s], p_d [px]) from the status line, or
+    None."""
     m = client.find_gui(lambda g: "pixel error" in g["props"]["_markdown"])
     if m is None:
         return None
@@ -128,7 +132,8 @@ def status(client: ViserTestClient) -> tuple[float, float, float] | None:
     e, r, t = PIXEL_ERROR.search(text), RTF.search(text), SIM_TIME.search(text)
     if e is None or r is None or t is None:
         return None
-    return float(e.group(1)), float(r.group(1)), float(t.group(1))
+    p_d = np.array([float(e.group(2)), float(e.group(3))])
+    return float(e.group(1)), float(r.group(1)), float(t.group(1)), p_d
 
 
 def soak(minutes: float, port: int, period: float, scenario_name: str, seed: int,
@@ -139,7 +144,10 @@ def soak(minutes: float, port: int, period: float, scenario_name: str, seed: int
     cmd = [sys.executable, "-m", "hvfc_viewer.cli", "serve", "--port", str(port),
            "--scenario", scenario_name, "--records", records]
     log = open(pathlib.Path(records) / "server.log", "w")  # noqa: SIM115 (closed below)
-    server = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT)
+    # (a child of a background job inherits SIGINT ignored: give it back, so that SIGINT
+    # stops the server as Ctrl-C does)
+    server = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT,
+                              preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     try:
         wait_for_port(port, server)
         with ViserTestClient(port, timeout=60.0, unlogged=UNLOGGED) as client:
@@ -149,42 +157,52 @@ def soak(minutes: float, port: int, period: float, scenario_name: str, seed: int
                     raise TimeoutError(f"the page's status line did not reach t = "
                                        f"{SETTLE_S} s within 60 s")
                 time.sleep(SAMPLE_S)
-            n_targets = n_reached = n_refused = 0
-            finals, rtfs, rss_samples = [], [], []
+            n_targets = n_reached = n_held = n_refused = 0
+            finals, rtfs, rss_samples, misses = [], [], [], []
             rss_start = None
             t_end = time.monotonic() + 60.0 * minutes
             t_report = time.monotonic() + 60.0
             while time.monotonic() < t_end:
+                before = targets.pixel, targets.q
                 p = targets.next()
                 mark = client.mark()
                 client.click_scene(*targets.click_ray(p))
                 t_click = time.monotonic()
                 if rss_start is None:
                     rss_start = rss_mb(server.pid)
-                last = None
+                errors = []  # the readings for this target
                 while time.monotonic() - t_click < period:
                     time.sleep(SAMPLE_S)
                     s = status(client)
                     if s is not None:
-                        last = s
                         rtfs.append(s[1])
-                refused = client.messages("NotificationShowMessage", since=mark)
-                if refused:
+                        if np.linalg.norm(s[3] - p) < SAME_TARGET_PX:
+                            errors.append(s[0])
+                if client.messages("NotificationShowMessage", since=mark):
                     n_refused += 1
-                    targets.pixel = p  # (the walk goes on from where the page left p_d)
+                    targets.pixel, targets.q = before  # p_d stayed where it was
                     continue
                 n_targets += 1
-                error = last[0] if last is not None else math.inf
-                finals.append(error)
-                n_reached += int(error < tolerance)
+                final = errors[-1] if errors else math.inf
+                reached = bool(errors) and min(errors) < tolerance
+                finals.append(final)
+                n_reached += int(reached)
+                n_held += int(final < tolerance)
+                if not reached and len(misses) < MISSES_KEPT:
+                    misses.append({"target": n_targets, "pixel": [round(float(x), 1) for x in p],
+                                   "readings": len(errors),
+                                   "min_px": round(min(errors), 2) if errors else None,
+                                   "last_px": round(final, 2) if errors else None})
                 if verbose:
-                    print(f"target ({p[0]:.1f}, {p[1]:.1f}): {error:.2f} px", flush=True)
+                    print(f"target {n_targets} ({p[0]:.1f}, {p[1]:.1f}): min "
+                          f"{min(errors, default=math.inf):.2f} px, last {final:.2f} px",
+                          flush=True)
                 if time.monotonic() >= t_report:
                     t_report += 60.0
                     rss_samples.append(rss_mb(server.pid))
                     print(f"{(time.monotonic() - t_end) / 60 + minutes:6.1f} min: "
-                          f"{n_reached}/{n_targets} reached, {n_refused} refused, "
-                          f"rss {rss_samples[-1]:.0f} MB, rtf min {min(rtfs):.3f}",
+                          f"{n_reached}/{n_targets} reached, {n_held} held, {n_refused} "
+                          f"refused, rss {rss_samples[-1]:.0f} MB, rtf min {min(rtfs):.3f}",
                           flush=True)
             rss_end = rss_mb(server.pid)
         if server.poll() is not None:
@@ -200,7 +218,8 @@ def soak(minutes: float, port: int, period: float, scenario_name: str, seed: int
                 server.wait()
         log.close()
     return {
-        "targets": n_targets, "reached": n_reached, "refused": n_refused,
+        "targets": n_targets, "reached": n_reached, "held": n_held, "refused": n_refused,
+        "misses": misses,
         "rss_start_MB": round(rss_start, 1), "rss_end_MB": round(rss_end, 1),
         "rss_max_MB": round(max(rss_samples + [rss_start, rss_end]), 1),
         "rtf_min": round(min(rtfs), 3), "rtf_mean": round(float(np.mean(rtfs)), 4),

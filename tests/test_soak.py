@@ -1,6 +1,6 @@
 """The soak benchmark (benchmarks/soak.py) for two minutes: a server in a process of its
 own, a scripted client clicking a new admitted target every 3 s. Every target is reached
-within 3 px before the next click, none is refused, and the server's memory stays flat."""
+within 3 px before the next click (and still there at the click), none is refused, and the server's memory stays flat."""
 
 import json
 import pathlib
@@ -20,10 +20,12 @@ def test_two_minute_soak_reaches_every_target_with_flat_memory():
     assert out.returncode == 0, out.stderr[-3000:]
     result = json.loads(out.stdout.strip().splitlines()[-1])
     assert set(result) >= {"targets", "reached", "rss_start_MB", "rss_end_MB", "rtf_min"}
-    # one click every 3 s for two minutes (the last window may be cut short)
+    # one click every 3 s for two minutes
     assert result["targets"] >= 39, result
     assert result["refused"] == 0, result
     assert result["reached"] == result["targets"], result
+    assert result["held"] == result["targets"], result
+    assert result["misses"] == [], result
     assert result["pixel_error_max"] < 3.0, result
     assert result["rss_end_MB"] < 1.10 * result["rss_start_MB"], result
     assert result["rtf_min"] > 0.0, result

@@ -234,7 +234,8 @@ class Controls:
             f"**t** {s.t:7.2f} s &nbsp; **real-time factor** {pub.rtf:4.2f}"
             + (" &nbsp; **slower than real time**" if pub.behind and not pub.paused else "")
             + (" &nbsp; **paused**" if pub.paused else ""),
-            f"**pixel error** {np.linalg.norm(s.p_true - s.p_d):6.2f} px &nbsp; "
+            f"**pixel error** {np.linalg.norm(s.p_true - s.p_d):6.2f} px "
+            f"(p_d {s.p_d[0]:.1f}, {s.p_d[1]:.1f}) &nbsp; "
             f"**\\|F_e\\|** {np.linalg.norm(s.F_e):5.2f} N (f_d {s.f_d:.1f}) &nbsp; "
             f"**\\|tau_h\\|** {np.linalg.norm(s.tau_h):5.2f} Nm",
             f"law **{s.law}**, contact {'yes' if s.in_contact else 'no'}, "
