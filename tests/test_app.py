@@ -509,3 +509,35 @@ def test_a_safe_stop_is_shown_with_its_reason_and_reset_clears_it(app, client):
                what="the status line cleared")
     assert app.loop.safety_stops >= 1  # counted, and cleared
 
+
+
+def test_the_occlusion_toggle_hides_the_marker_the_tip_holds_and_resumes(app, client):
+    from hvfc_viewer.app.controls import OCCLUSION_LABEL
+
+    wait_until(lambda: app.runner.latest().snapshot.p_meas is not None, what="the marker")
+    try:
+        client.send_gui_value(OCCLUSION_LABEL, True)
+        wait_until(lambda: app.runner.latest().snapshot.vision_weight == 0.0,
+                   what="servoing to fade out")
+        assert app.runner.latest().snapshot.p_meas is None
+        wait_until(lambda: "marker **lost**" in app.controls.status.content,
+                   what="the status line to say so")
+        held = app.runner.latest().snapshot.p_true.copy()
+        t0 = sim_time(app)
+        wait_until(lambda: sim_time(app) > t0 + 1.0, what="a second hidden")
+        s = app.runner.latest().snapshot
+        assert np.linalg.norm(s.p_true - held) < 2.0  # the tip holds its place
+        assert s.p_meas is None
+    finally:
+        client.send_gui_value(OCCLUSION_LABEL, False)
+    wait_until(lambda: app.runner.latest().snapshot.vision_weight == 1.0,
+               what="servoing to resume")
+    assert app.runner.latest().snapshot.p_meas is not None
+    wait_until(lambda: "marker seen" in app.controls.status.content, what="marker seen")
+    n = len(app.runner.errors)
+    app.runner.submit(lambda loop: loop.set_marker_hidden("yes"))  # a bad command
+    wait_until(lambda: len(app.runner.errors) > n, what="the bad command recorded")
+    assert "marker hidden: expected true or false, got 'yes'" in app.runner.errors[-1]
+    assert not app.loop.marker_hidden
+    t1 = sim_time(app)
+    wait_until(lambda: sim_time(app) > t1 + 0.1, what="the loop to run on")

@@ -1,6 +1,7 @@
 """The soak benchmark (benchmarks/soak.py) for two minutes: a server in a process of its
 own, a scripted client clicking a new admitted target every 3 s. Every target is reached
-within 3 px before the next click (and still there at the click), none is refused, and the server's memory stays flat."""
+within 3 px before the next click (and still there at the click), none is refused, and
+the server's memory stays flat."""
 
 import json
 import pathlib

@@ -26,6 +26,7 @@ GRAB_LINKS = tuple(f"panda_link{i}" for i in range(1, 8))
 # The sliders end at the gains' documented maxima (control/law.py GAIN_MAX)
 BD_SCALE_MAX = GAIN_MAX["B_d"][0] / PAPER_GAINS["B_d"][0]
 KD_SCALE_MAX = GAIN_MAX["K_d"][0] / PAPER_GAINS["K_d"][0]
+OCCLUSION_LABEL = "hide the marker (occlusion)"
 REFUSED_KEPT = 50  # refused inputs remembered (newest last)
 LEGEND = (
     "<span style='color:#3c8cff'>**blue line**</span> zeta, the camera's line of sight "
@@ -88,6 +89,11 @@ class Controls:
             self._resume = gui.add_button("resume")
             self._reset = gui.add_button("reset")
             self.link = gui.add_dropdown("gizmo link", GRAB_LINKS, initial_value="panda_link5")
+        with gui.add_folder("Faults", expand_by_default=False):
+            self.occlusion = gui.add_checkbox(
+                OCCLUSION_LABEL, initial_value=loop.marker_hidden,
+                hint="The camera no longer sees the marker: servoing fades out, the tip "
+                     "holds its place and its force; it resumes when the marker is seen.")
         with gui.add_folder("Gains", expand_by_default=False):
             self.sliders = {
                 "K_s": gui.add_slider("K_s", 1e-5, GAIN_MAX["K_s"], 1e-5, float(g.K_s[0])),
@@ -106,6 +112,7 @@ class Controls:
         self._resume.on_click(functools.partial(self._on_pause, False))
         self._reset.on_click(self._on_reset)
         self.link.on_update(self._on_link)
+        self.occlusion.on_update(self._on_occlusion)
         for name, slider in self.sliders.items():
             slider.on_update(functools.partial(self._on_slider, name))
 
@@ -224,6 +231,15 @@ class Controls:
             self.refuse(f"gizmo link: {link!r}", getattr(event, "client", None))
             return
         self.runner.select_link(link)
+
+    async def _on_occlusion(self, event=None) -> None:
+        hidden = self.occlusion.value
+        if not isinstance(hidden, bool):
+            self.refuse(f"occlusion: {hidden!r} is not true or false",
+                        getattr(event, "client", None))
+            self.occlusion.value = self.loop.marker_hidden
+            return
+        self.runner.submit(lambda loop: loop.set_marker_hidden(hidden))
 
     # -- the status line -----------------------------------------------------------------
     def show_status(self, pub: Published, surface_normal) -> None:

@@ -126,6 +126,7 @@ class Loop(Recording):
         self.tau_e_filter = (LowPass(7, sensors.tau_e_filter_hz, self.dt)
                              if sensors.tau_e_filter_hz > 0.0 else None)
         self._commands: collections.deque[Command] = collections.deque()
+        self.marker_hidden = False  # the page's occlusion toggle (kept across resets)
         self.log = Log(int(math.ceil(scenario.duration / self.dt)) + 2) if log else None
         self.reset()
         self.recording = False
@@ -162,6 +163,14 @@ class Loop(Recording):
         self.p_d_fixed = np.array([u, v], float)
         self.ellipse = None
         self.note("target", pixel=[float(u), float(v)])
+
+    def set_marker_hidden(self, hidden: bool) -> None:
+        """Hide the marker from the camera (an occlusion, as `[[occlusion]]` makes one)
+        until shown again."""
+        if not isinstance(hidden, bool):
+            raise ValueError(f"marker hidden: expected true or false, got {hidden!r}")
+        self.marker_hidden = hidden
+        self.note("occlusion", hidden=hidden)
 
     def set_ellipse(self, ellipse) -> None:
         """Follow an ellipse (a TargetConfig with ellipse_p1/p2), or None to hold its point."""
@@ -318,7 +327,7 @@ class Loop(Recording):
         p_true = camera.pixel(terms.x)  # the tool tip's true pixel
 
         if self.stream.due(t):
-            hidden = sc.occlusions and occluded(sc.occlusions, t)
+            hidden = self.marker_hidden or (sc.occlusions and occluded(sc.occlusions, t))
             if self.vision == "render":
                 det = self._detect_rendered(p_true if hidden else None)
             else:
