@@ -92,9 +92,7 @@ class Targets:
     """A random walk over admitted pixels."""
 
     def __init__(self, scenario, seed: int) -> None:
-        cam = scenario.scene.camera
-        self.camera = PinholeCamera.from_pose(cam.position, cam.look_at, cam.fovy_deg,
-                                              cam.width, cam.height)
+        self.camera = PinholeCamera.from_config(scenario.scene.camera)
         self.surface = scenario.scene.surface
         self.admission = TargetAdmission(scenario.scene, self.camera)
         self.rng = np.random.default_rng(seed)

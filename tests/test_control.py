@@ -18,7 +18,7 @@ from hvfc_viewer.rig.robot import TORQUE_LIMITS, TORQUE_RATE_LIMIT
 from hvfc_viewer.rig.scene import CameraConfig, ConfigError
 
 CAM = CameraConfig()
-CAMERA = PinholeCamera.from_pose(CAM.position, CAM.look_at, CAM.fovy_deg, CAM.width, CAM.height)
+CAMERA = PinholeCamera.from_config(CAM)
 
 
 def random_case(robot, rng, scale=0.3):

@@ -19,7 +19,7 @@ from hvfc_viewer.sim.runner import compute_metrics, force_errors_since_contact, 
 from hvfc_viewer.sim.scenario import load_scenario, scenario_from_dict
 
 CAM = CameraConfig()
-CAMERA = PinholeCamera.from_pose(CAM.position, CAM.look_at, CAM.fovy_deg, CAM.width, CAM.height)
+CAMERA = PinholeCamera.from_config(CAM)
 REFERENCE = pathlib.Path(__file__).parent / "data" / "paper_law_torques.json"
 
 

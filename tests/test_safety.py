@@ -25,7 +25,7 @@ from hvfc_viewer.sim.runner import run
 from hvfc_viewer.sim.scenario import scenario_from_dict
 
 CAM = CameraConfig()
-CAMERA = PinholeCamera.from_pose(CAM.position, CAM.look_at, CAM.fovy_deg, CAM.width, CAM.height)
+CAMERA = PinholeCamera.from_config(CAM)
 Q0 = np.deg2rad(Q0_DEG)
 
 

@@ -74,6 +74,12 @@ class PinholeCamera:
                    width, height)
 
     @classmethod
+    def from_config(cls, cam):
+        """The camera a scene's `[camera]` table describes (a `scene.CameraConfig`: position,
+        look_at, fovy_deg, width, height)."""
+        return cls.from_pose(cam.position, cam.look_at, cam.fovy_deg, cam.width, cam.height)
+
+    @classmethod
     def from_mujoco(cls, cam_xpos: np.ndarray, cam_xmat: np.ndarray, fovy_deg: float,
                     width: int, height: int):
         """From a MuJoCo camera's world pose (`data.cam_xpos`, `data.cam_xmat`)."""

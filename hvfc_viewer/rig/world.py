@@ -144,15 +144,13 @@ def check_scene(scene: SceneConfig, robot: PandaModel) -> None:
             raise ConfigError(f"robot.q0_deg[{i}]: {np.rad2deg(q):.1f} deg is outside joint "
                               f"{i + 1}'s limits [{np.rad2deg(lo):.1f}, {np.rad2deg(hi):.1f}]")
     x0 = robot.tool_position(q0)
-    cam = scene.camera
-    pin_cam = PinholeCamera.from_pose(cam.position, cam.look_at, cam.fovy_deg, cam.width,
-                                      cam.height)
+    pin_cam = PinholeCamera.from_config(scene.camera)
     z, p = pin_cam.depth(x0), pin_cam.project(x0)
     if z <= 0.05 or not pin_cam.in_image(p, margin=10.0):
         where = "behind the camera" if z <= 0.05 else f"at pixel ({p[0]:.0f}, {p[1]:.0f})"
         raise ConfigError(
             f"camera: does not see the tool tip at q0 ({where}; the image is "
-            f"{cam.width}x{cam.height} px): change camera.position / camera.look_at / "
+            f"{pin_cam.width}x{pin_cam.height} px): change camera.position / camera.look_at / "
             f"camera.fovy_deg")
     closest = surface_closest_point(scene, SHOULDER)
     reach = REACH + 0.107 + TOOL_OFFSET[2]  # shoulder-flange + flange-hand + hand-tip

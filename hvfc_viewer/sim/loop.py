@@ -94,10 +94,8 @@ class Loop(Settings, Recording):
         self.plant = plant or Plant(scenario.scene)
         self.robot = PandaModel(mass_scale=scenario.mass_scale)  # the controller's model
         self.dt = self.plant.dt
-        cam = scenario.scene.camera
         # The controller's calibration of the camera (here: exact).
-        self.camera = PinholeCamera.from_pose(cam.position, cam.look_at, cam.fovy_deg,
-                                              cam.width, cam.height)
+        self.camera = PinholeCamera.from_config(scenario.scene.camera)
         # Target admission (rig/reach.py), with a model of its own (not the loop's data): a
         # scenario's targets are checked here; the page checks each click with it.
         self.admission = TargetAdmission(scenario.scene, self.camera)

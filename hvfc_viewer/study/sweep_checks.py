@@ -53,9 +53,7 @@ class StartChecks:
             return self._scenes[scene]
         key = (scene, scenario.target)
         if key not in self._targets:
-            cam = scene.camera
-            camera = PinholeCamera.from_pose(cam.position, cam.look_at, cam.fovy_deg,
-                                             cam.width, cam.height)
+            camera = PinholeCamera.from_config(scene.camera)
             self._targets[key] = self._outcome(
                 lambda: check_targets(scenario, TargetAdmission(scene, camera)))
         return self._targets[key]
