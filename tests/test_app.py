@@ -423,8 +423,10 @@ def test_the_pages_record_button_writes_a_record_under_its_root(app, client):
     button = client.gui_id(RECORD_LABEL)
     client.click_button(button)
     wait_until(lambda: app.loop.recording, what="the loop to record")
-    t0 = sim_time(app)
-    wait_until(lambda: sim_time(app) > t0 + 0.3, what="0.3 s recorded")
+    # count the recorded ticks themselves: the published snapshot's time may predate the
+    # record's first tick by a publish period
+    wait_until(lambda: (log := app.loop.log) is not None and log.n >= 300,
+               what="0.3 s recorded")
     mark = client.mark()
     client.click_button(button)
     note = client.wait_for(lambda m: m["type"] == "NotificationShowMessage"
