@@ -7,7 +7,7 @@ from conftest import press
 
 from hvfc_viewer.rig.camera import PinholeCamera
 from hvfc_viewer.rig.plant import Plant
-from hvfc_viewer.rig.robot import TORQUE_LIMITS
+from hvfc_viewer.rig.robot import MARKER_RADIUS, TORQUE_LIMITS
 from hvfc_viewer.rig.scene import CameraConfig, SceneConfig, SurfaceConfig
 from hvfc_viewer.rig.vision import detect_marker
 from hvfc_viewer.rig.world import HAND, TOOL_SITE
@@ -304,3 +304,26 @@ def test_window_readout_is_the_full_frames_window(plant, corner):
     for bad in ((-1, 0), (W - s + 1, 0), (0, H - s + 1)):
         with pytest.raises(ValueError, match="leaves the 640x480 image"):
             plant.render_window(*bad, s)
+
+
+@pytest.mark.parametrize("scale", [1, 2])
+def test_depth_render_matches_the_camera_models_geometry(plant, robot, scale):
+    """The depth image (what the camera view composites the 3D overlays against) holds each
+    pixel's distance along the optical axis: at the tool tip's pixel, the marker sphere's
+    front point on the ray through its centre (Pinocchio's tip, the camera model's pose);
+    at pixels of the surface, where their rays meet its plane."""
+    cam = plant.camera_model()
+    depth = plant.render_depth(scale)
+    assert depth.shape == (cam.height // scale, cam.width // scale)
+    c = robot.tool_position(plant.data.qpos[:7].copy())
+    z_c, dist = cam.depth(c), float(np.linalg.norm(c - cam.position))
+    u, v = cam.pixel(c)
+    at = depth[int((v + 0.5) / scale), int((u + 0.5) / scale)]
+    assert abs(at - z_c * (1.0 - MARKER_RADIUS / dist)) < 1e-3 * scale  # (sampled off-centre)
+    surface = plant.scene.surface
+    for du, dv in ((60, 40), (-60, 50), (80, -30)):  # beside the tip, on the surface
+        j, i = int((u + du) / scale), int((v + dv) / scale)  # a pixel of the depth image
+        centre = (np.array([j, i]) + 0.5) * scale - 0.5  # its centre in the camera's pixels
+        hit = cam.ray_plane_intersection(centre, np.array(surface.point), surface.normal)
+        assert hit is not None
+        assert abs(depth[i, j] - cam.depth(hit)) < 1e-4, (centre, depth[i, j], cam.depth(hit))

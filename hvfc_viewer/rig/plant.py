@@ -17,8 +17,8 @@ from __future__ import annotations
 import mujoco
 import numpy as np
 
-from .camera import PinholeCamera
-from .robot import MARKER_RADIUS, joint_friction
+from .renders import CameraRenders
+from .robot import joint_friction
 from .scene import SceneConfig
 from .world import (
     CAMERA,
@@ -65,7 +65,7 @@ class _SensorViews:
                              "(assets/scene.xml: <option cone=\"elliptic\"/>)")
 
 
-class Plant:
+class Plant(CameraRenders):
     """The simulated rig. One owner (one thread) at a time: it holds the only MjData."""
 
     def __init__(self, scene: SceneConfig | None = None, mesh_fraction: float = 0.10,
@@ -94,9 +94,8 @@ class Plant:
                                if m.body_rootid[i] == m.body("panda_link0").id}
         self._disturbance: tuple[int, np.ndarray, np.ndarray] | None = None
         self._friction = self.scene.joint_friction == "identified"
-        self._renderer: mujoco.Renderer | None = None
+        self._renderers: dict[tuple[str, int], mujoco.Renderer] = {}  # (kind, scale)
         self.last_image: np.ndarray | None = None
-        self._seg_renderer: mujoco.Renderer | None = None
         self._window_renderer = None  # readout.WindowRenderer, made on first use
         self._scene_option = mujoco.MjvOption()
         for g in range(6):
@@ -320,75 +319,8 @@ class Plant:
                 return True
         return False
 
-    # -- camera --------------------------------------------------------------------------
-    def camera_model(self) -> PinholeCamera:
-        d = self.data
-        cam = self.scene.camera
-        return PinholeCamera.from_mujoco(d.cam_xpos[self._camera], d.cam_xmat[self._camera],
-                                         cam.fovy_deg, cam.width, cam.height)
-
-    def _render_state(self) -> mujoco.MjData:
-        """The render model's data at the plant's current joint positions."""
-        rd = self._render_data
-        if rd is not self.data:
-            rd.qpos[:] = self.data.qpos
-            rd.mocap_pos[:] = self.data.mocap_pos
-            mujoco.mj_kinematics(self.render_model, rd)
-            mujoco.mj_camlight(self.render_model, rd)
-        return rd
-
-    def render(self) -> np.ndarray:
-        """The eye-to-hand camera's RGB image (H, W, 3) uint8 at the current joint positions
-        (with visuals=False: of the last computed kinematics)."""
-        if self._renderer is None:
-            cam = self.scene.camera
-            self._renderer = mujoco.Renderer(self.render_model, cam.height, cam.width)
-        self._renderer.update_scene(self._render_state(), self._camera, self._scene_option)
-        self.last_image = self._renderer.render()  # kept for displays: the frame vision saw
-        return self.last_image
-
-    def render_window(self, x0: int, y0: int, size: int) -> np.ndarray:
-        """The camera image's `size` x `size` window whose top-left pixel is (x0, y0), at
-        the current joint positions: `render()[y0:y0 + size, x0:x0 + size]`, rendered on
-        its own (a region-of-interest readout, `readout.py`); `last_image` is unchanged."""
-        from .readout import WindowRenderer
-
-        w = self._window_renderer
-        if w is None or w.size != size:
-            if w is not None:
-                w.close()
-            cam = self.scene.camera
-            w = self._window_renderer = WindowRenderer(self.render_model, self._camera,
-                                                       cam.width, cam.height, size,
-                                                       self._scene_option)
-        return w.render(self._render_state(), int(x0), int(y0))
-
-    def marker_visible_fraction(self) -> float:
-        """Share of the marker's projected disc that the camera sees (segmentation render).
-
-        A diagnostic, independent of the colour detector: 1 = fully visible, 0 = hidden.
-        """
-        cam = self.scene.camera
-        if self._seg_renderer is None:
-            self._seg_renderer = mujoco.Renderer(self.render_model, cam.height, cam.width)
-            self._seg_renderer.enable_segmentation_rendering()
-        self._seg_renderer.update_scene(self._render_state(), self._camera, self._scene_option)
-        seg = self._seg_renderer.render()
-        marker = self.render_model.geom(MARKER).id  # ids differ between the two models
-        visible = np.count_nonzero((seg[..., 0] == marker)
-                                   & (seg[..., 1] == mujoco.mjtObj.mjOBJ_GEOM))
-        pin_cam = self.camera_model()
-        radius_px = pin_cam.K[1, 1] * MARKER_RADIUS / pin_cam.depth(self.tool_position())
-        return min(1.0, visible / (np.pi * radius_px**2))
-
     def close(self) -> None:
-        for r in (self._renderer, self._seg_renderer):
-            if r is not None:
-                r.close()
-        self._renderer = self._seg_renderer = None
-        if self._window_renderer is not None:
-            self._window_renderer.close()
-            self._window_renderer = None
+        self.close_renderers()
 
     def __enter__(self) -> Plant:
         return self

@@ -1,0 +1,100 @@
+"""What the plant's eye-to-hand camera sees: its pinhole model at the current pose, and its
+renders of the plant's state (RGB, depth, segmentation, and a window of the RGB image), each
+by a MuJoCo renderer of its own made on first use. A mixin of `plant.Plant`, which owns the
+state (`data`, `render_model`, `scene`)."""
+
+from __future__ import annotations
+
+import mujoco
+import numpy as np
+
+from .camera import PinholeCamera
+from .robot import MARKER_RADIUS
+from .world import MARKER
+
+
+class CameraRenders:
+    """The camera's model and renders, for a `Plant` (see the module docstring)."""
+
+    _renderers: dict
+    _window_renderer: object
+
+    def camera_model(self) -> PinholeCamera:
+        d = self.data
+        cam = self.scene.camera
+        return PinholeCamera.from_mujoco(d.cam_xpos[self._camera], d.cam_xmat[self._camera],
+                                         cam.fovy_deg, cam.width, cam.height)
+
+    def _render_state(self) -> mujoco.MjData:
+        """The render model's data at the plant's current joint positions."""
+        rd = self._render_data
+        if rd is not self.data:
+            rd.qpos[:] = self.data.qpos
+            rd.mocap_pos[:] = self.data.mocap_pos
+            mujoco.mj_kinematics(self.render_model, rd)
+            mujoco.mj_camlight(self.render_model, rd)
+        return rd
+
+    def _render(self, kind: str = "rgb", scale: int = 1) -> np.ndarray:
+        """The eye-to-hand camera's `kind` image ("rgb", "depth" or "segmentation") at
+        1/`scale` of its resolution (the same projection), at the current joint positions."""
+        r = self._renderers.get((kind, scale))
+        if r is None:
+            cam = self.scene.camera
+            r = self._renderers[(kind, scale)] = mujoco.Renderer(
+                self.render_model, cam.height // scale, cam.width // scale)
+            if kind == "depth":
+                r.enable_depth_rendering()
+            elif kind == "segmentation":
+                r.enable_segmentation_rendering()
+        r.update_scene(self._render_state(), self._camera, self._scene_option)
+        return r.render()
+
+    def render(self) -> np.ndarray:
+        """The eye-to-hand camera's RGB image (H, W, 3) uint8 at the current joint positions
+        (with visuals=False: of the last computed kinematics)."""
+        self.last_image = self._render()  # kept for displays: the frame vision saw
+        return self.last_image
+
+    def render_depth(self, scale: int = 1) -> np.ndarray:
+        """The camera's depth image [m], (H // scale, W // scale) float32: each pixel's
+        distance along the optical axis (what a viewer's depth buffer holds), of the scene
+        the RGB image shows; at 1/`scale` of the resolution, rendered on its own."""
+        return self._render("depth", scale)
+
+    def render_window(self, x0: int, y0: int, size: int) -> np.ndarray:
+        """The camera image's `size` x `size` window whose top-left pixel is (x0, y0), at
+        the current joint positions: `render()[y0:y0 + size, x0:x0 + size]`, rendered on
+        its own (a region-of-interest readout, `readout.py`); `last_image` is unchanged."""
+        from .readout import WindowRenderer
+
+        w = self._window_renderer
+        if w is None or w.size != size:
+            if w is not None:
+                w.close()
+            cam = self.scene.camera
+            w = self._window_renderer = WindowRenderer(self.render_model, self._camera,
+                                                       cam.width, cam.height, size,
+                                                       self._scene_option)
+        return w.render(self._render_state(), int(x0), int(y0))
+
+    def marker_visible_fraction(self) -> float:
+        """Share of the marker's projected disc that the camera sees (segmentation render).
+
+        A diagnostic, independent of the colour detector: 1 = fully visible, 0 = hidden.
+        """
+        seg = self._render("segmentation")
+        marker = self.render_model.geom(MARKER).id  # ids differ between the two models
+        visible = np.count_nonzero((seg[..., 0] == marker)
+                                   & (seg[..., 1] == mujoco.mjtObj.mjOBJ_GEOM))
+        pin_cam = self.camera_model()
+        radius_px = pin_cam.K[1, 1] * MARKER_RADIUS / pin_cam.depth(self.tool_position())
+        return min(1.0, visible / (np.pi * radius_px**2))
+
+    def close_renderers(self) -> None:
+        for r in self._renderers.values():
+            r.close()
+        self._renderers.clear()
+        if self._window_renderer is not None:
+            self._window_renderer.close()
+            self._window_renderer = None
