@@ -15,8 +15,14 @@ from viser_client import ViserTestClient, free_port, matching
 
 from hvfc_viewer.app.camera_view import Letterbox
 from hvfc_viewer.app.page import IMAGE_NODE, App
-from hvfc_viewer.app.views import CAMERA_VIEW_LABEL, ORBIT_VIEW_LABEL, PIP_SIZES
-from hvfc_viewer.rig.robot import JOINT_SPEED_LIMITS
+from hvfc_viewer.app.views import (
+    CAMERA_VIEW_LABEL,
+    DEPTH_SLACK,
+    FAR_DEPTH,
+    ORBIT_VIEW_LABEL,
+    PIP_SIZES,
+)
+from hvfc_viewer.rig.robot import JOINT_SPEED_LIMITS, MARKER_RADIUS
 
 # a browser that leaves while its stream sends: viser drops the message and warns
 pytestmark = pytest.mark.filterwarnings("ignore:Queued a .* on a closed connection:UserWarning")
@@ -206,6 +212,20 @@ def test_camera_view_and_3d_view_switch_per_client(app):
         img = cv2.imdecode(np.frombuffer(bg["rgb_data"], np.uint8), cv2.IMREAD_COLOR)
         assert img.shape == (480, 768, 3)
         assert img[:, :60].max() < 30 and img[:, -60:].max() < 30  # black bars, centred
+        # with its depth [m] at half resolution (viser's fixed point: 24 bits of 1e-5 m),
+        # pushed back by the slack; the bars far behind everything
+        bg = wait_until(lambda: next(
+            (m for m in reversed(a.messages("BackgroundImageMessage", since=marks[0]))
+             if m["depth_data"] is not None), None), what="an image with its depth")
+        packed = cv2.imdecode(np.frombuffer(bg["depth_data"], np.uint8), cv2.IMREAD_COLOR)
+        assert packed.shape == (240, 384, 3)
+        depth = (packed.astype(np.int64) @ [1, 256, 65536]) * 1e-5
+        assert depth[:, :30].min() == pytest.approx(FAR_DEPTH, abs=1e-4)
+        s = app.runner.latest().snapshot  # the tip barely moves in a frame's time
+        u, v = cam.pixel(s.x)
+        at = depth[int((v + 0.5) / 2), (box.left + int(u + 0.5)) // 2]
+        front = cam.depth(s.x) * (1.0 - MARKER_RADIUS / np.linalg.norm(s.x - cam.position))
+        assert at - DEPTH_SLACK == pytest.approx(front, abs=3e-3)
         # what the image already shows is hidden for a, by invisible nodes of its own
         hidden = {m["name"] for m in a.messages("FrameMessage", since=marks[0])
                   if m.get("owner") and not m["props"].get("show_axes", True)}

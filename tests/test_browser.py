@@ -178,6 +178,67 @@ def test_a_click_in_camera_view_moves_the_tip_to_that_pixel(session):
                "the orbit view to come back")
 
 
+# The colour (RGBA) of the canvas's last frame at a screen point [CSS px] (the page keeps its
+# drawing buffer: viser creates the WebGL context with preserveDrawingBuffer).
+CANVAS_PIXEL_JS = """([x, y]) => {
+  const c = window.__viserMutable.canvas, r = c.getBoundingClientRect();
+  const t = document.createElement('canvas');
+  t.width = c.width; t.height = c.height;
+  const g = t.getContext('2d');
+  g.drawImage(c, 0, 0);
+  const px = Math.round((x - r.left) * c.width / r.width);
+  const py = Math.round((y - r.top) * c.height / r.height);
+  return Array.from(g.getImageData(px, py, 1, 1).data);
+}"""
+
+
+def test_the_camera_view_hides_an_overlay_behind_what_the_image_shows(session):
+    """The 3D scene is composited against the camera image's depth: of two green balls on
+    the ray through one surface pixel, the one 5 cm in front of the surface is drawn, the
+    one 5 cm behind it is hidden by the surface the image shows."""
+    app, _browser, page, view = session
+    assert view.mode == "orbit"
+    page.get_by_role("button", name=CAMERA_VIEW_LABEL).click()
+    wait_until(lambda: view.mode == "camera", 10, "the camera view")
+    cam, surf = app.loop.camera, app.scenario.scene.surface
+    wait_until(lambda: app.runner.latest().depth is not None, 30, "a frame with its depth")
+    r0 = page_probe.read(page)
+    page.wait_for_function(f"() => window.__hvfcProbe.changes > {r0['changes'] + 2}",
+                           timeout=60000)  # images with their depth shown
+    left, top, width, height = page.evaluate(CANVAS_RECT_JS)
+    box = view.letterbox
+    p0 = app.runner.latest().snapshot.p_true
+    seen = {}
+    for name, pixel, offset in (("/probe_front", p0 + [-70.0, 50.0], -0.05),
+                                ("/probe_behind", p0 + [0.0, 90.0], 0.05)):
+        hit = cam.ray_plane_intersection(pixel, np.array(surf.point), surf.normal)
+        # the image shows the surface all around the ball's pixel (a ball is ~5 px wide)
+        depth = app.runner.latest().depth
+        j, i = (int(c / 2) for c in pixel)
+        around = depth[i - 5:i + 6, j - 5:j + 6]
+        assert np.abs(around - cam.depth(hit)).max() < 0.02, (name, pixel)
+        ray = (hit - cam.position) / np.linalg.norm(hit - cam.position)
+        app.server.scene.add_icosphere(name, radius=0.012, color=(0, 255, 0),
+                                       position=hit + offset * ray / (ray @ cam.cRb[2]))
+        x, y = box.screen_from_pixel(*pixel)
+        seen[name] = (left + x * width, top + y * height)
+    seen_pixel = pixel  # the one behind
+    time.sleep(1.5)  # drawn, over a few images
+    try:
+        front, behind = (np.array(page.evaluate(CANVAS_PIXEL_JS, list(seen[n])), float)
+                         for n in ("/probe_front", "/probe_behind"))
+        ARTIFACTS.mkdir(exist_ok=True)
+        page.screenshot(path=str(ARTIFACTS / "browser_camera_view_depth.png"))
+    finally:
+        for name in seen:
+            app.server.scene.remove_by_name(name)
+        page.get_by_role("button", name=ORBIT_VIEW_LABEL).click()
+        wait_until(lambda: view.mode == "orbit", 10, "the 3D view")
+    assert front[1] > front[0] + 60 and front[1] > front[2] + 60, front  # green: drawn
+    u, v = (int(round(c)) for c in seen_pixel)  # hidden: the camera image's own colour there
+    assert np.abs(behind[:3] - app.runner.latest().image[v, u]).max() < 30, behind
+
+
 def test_a_click_on_the_surface_in_3d_moves_the_tip_to_its_projection(session):
     app, _browser, page, view = session
     assert view.mode == "orbit"

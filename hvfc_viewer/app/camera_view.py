@@ -26,6 +26,7 @@ from ..rig.camera import PinholeCamera
 
 PIP_DISTANCE = 0.05  # [m] in front of the viewer: nearer than anything the user looks at
 PIP_MARGIN = 0.02  # share of the canvas height between the panel and the canvas edges
+PAD_STEP = 4  # [px] a letterbox pads by a multiple of this: centred at half resolution too
 
 
 @dataclass(frozen=True)
@@ -106,13 +107,14 @@ class Letterbox:
 
     @classmethod
     def fit(cls, W: int, H: int, canvas_aspect: float) -> Letterbox:
-        """Pad to `canvas_aspect` (width / height), by an even number of pixels so that the
-        image stays exactly centred."""
+        """Pad to `canvas_aspect` (width / height), by a multiple of PAD_STEP pixels so that
+        the image stays exactly centred, at full and at half resolution (its depth image)."""
         if not (math.isfinite(canvas_aspect) and canvas_aspect > 0.0):
             raise ValueError(f"canvas aspect must be a positive number, got {canvas_aspect!r}")
+        k = PAD_STEP
         if canvas_aspect >= W / H:
-            return cls(W, H, W + 2 * round(0.5 * (H * canvas_aspect - W)), H)
-        return cls(W, H, W, H + 2 * round(0.5 * (W / canvas_aspect - H)))
+            return cls(W, H, W + k * round((H * canvas_aspect - W) / k), H)
+        return cls(W, H, W, H + k * round((W / canvas_aspect - H) / k))
 
     @property
     def left(self) -> int:
@@ -127,15 +129,18 @@ class Letterbox:
         camera's own is `camera_fovy` [rad]."""
         return 2.0 * math.atan(math.tan(0.5 * camera_fovy) * self.padded_H / self.H)
 
-    def pad(self, image: np.ndarray) -> np.ndarray:
-        """The image centred in a black frame of the padded size."""
-        if image.shape[:2] != (self.H, self.W):
+    def pad(self, image: np.ndarray, scale: int = 1, fill: float = 0) -> np.ndarray:
+        """The image centred in a frame of the padded size filled with `fill` (black); an
+        image at 1/`scale` of the camera's resolution in a frame at 1/`scale` of it."""
+        W, H, pw, ph = (n // scale for n in (self.W, self.H, self.padded_W, self.padded_H))
+        if scale not in (1, 2) or image.shape[:2] != (H, W):
             raise ValueError(f"image of {image.shape[1]}x{image.shape[0]} px, "
-                             f"expected {self.W}x{self.H}")
-        if (self.padded_W, self.padded_H) == (self.W, self.H):
+                             f"expected {W}x{H} (1/{scale} of {self.W}x{self.H})")
+        if (pw, ph) == (W, H):
             return image
-        out = np.zeros((self.padded_H, self.padded_W) + image.shape[2:], image.dtype)
-        out[self.top:self.top + self.H, self.left:self.left + self.W] = image
+        out = np.full((ph, pw) + image.shape[2:], fill, image.dtype)
+        top, left = self.top // scale, self.left // scale
+        out[top:top + H, left:left + W] = image
         return out
 
     def pixel_from_screen(self, x: float, y: float) -> np.ndarray | None:

@@ -205,7 +205,7 @@ class App:
                 if frame_key != last_frame:  # a new display frame, or a new target on it
                     frame = self.mirror.camera_frame(pub)
                     if frame is not None:
-                        self.views.offer(frame)
+                        self.views.offer(frame, pub.depth)
                         last_frame = frame_key
                 if now >= next_scene or self._dragging:
                     self.mirror.update(pub, self._dragging)

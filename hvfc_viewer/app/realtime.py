@@ -7,7 +7,9 @@ replaces about 30 times a second. The runner never waits for its readers.
 
 Display frames: the camera frame a page shows is rendered (full, 640x480) when a reader
 has asked for one (`want_frame`), at the next publication, so that the loop renders no
-more full frames than the pages take (vision may read a small window only).
+more full frames than the pages take (vision may read a small window only). A reader that
+composites 3D overlays against the image (a camera view) asks for its depth image too,
+rendered with it at 1/DEPTH_SCALE of its resolution.
 
 Pacing: simulated time follows wall-clock time. When the machine cannot keep up, the
 runner drops the deficit (it runs slower than real time instead of bursting to catch up)
@@ -27,6 +29,7 @@ from ..sim.loop import Loop, Snapshot
 
 MAX_LAG = 0.1  # [s] behind wall clock by more than this: drop the deficit
 RTF_WINDOW = 1.0  # [s] wall-clock window of the real-time-factor estimate
+DEPTH_SCALE = 2  # the display frame's depth image at half its resolution (4.4 ms, not 8.8)
 
 
 @dataclass(frozen=True)
@@ -37,6 +40,7 @@ class Published:
     snapshot: Snapshot
     image: np.ndarray | None  # the newest display frame (RGB, full), None before the first
     image_seq: int  # increases with every new display frame
+    depth: np.ndarray | None  # [m] that frame's depth image (1/DEPTH_SCALE), if one was asked
     body_pos: np.ndarray  # (nbody, 3) world positions of the MuJoCo bodies
     body_quat: np.ndarray  # (nbody, 4) wxyz
     grab_point: np.ndarray | None  # [m] world point the gizmo spring pulls (None: off)
@@ -65,7 +69,9 @@ class RealtimeRunner:
         self._rtf_samples: collections.deque[tuple[float, float]] = collections.deque()
         self._behind = False
         self._frame_wanted = threading.Event()
+        self._depth_wanted = False
         self._image: np.ndarray | None = None
+        self._depth: np.ndarray | None = None
         self._image_seq = 0
         self._image_time = -1.0  # [s] simulated time of the display frame
         self.errors: list[str] = []  # commands that raised, with the reason
@@ -140,8 +146,11 @@ class RealtimeRunner:
     def latest(self) -> Published | None:
         return self._latest
 
-    def want_frame(self) -> None:
-        """Ask for a new display frame: rendered at the next publication (any thread)."""
+    def want_frame(self, depth: bool = False) -> None:
+        """Ask for a new display frame, with its depth image if `depth`: rendered at the
+        next publication (any thread)."""
+        if depth:
+            self._depth_wanted = True
         self._frame_wanted.set()
 
     # -- the thread ----------------------------------------------------------------------
@@ -166,14 +175,18 @@ class RealtimeRunner:
         force = dist[1] if dist is not None and self._spring is not None else np.zeros(3)
         if self._frame_wanted.is_set():
             self._frame_wanted.clear()
+            depth, self._depth_wanted = self._depth_wanted, False
             t = loop.plant.time
-            if self._image is None or t != self._image_time:  # paused: the same picture
+            fresh = self._image is None or t != self._image_time  # paused: the same picture
+            if fresh or (depth and self._depth is None):
                 self._image = loop.plant.render().copy()  # the loop's thread owns the plant
+                self._depth = loop.plant.render_depth(DEPTH_SCALE) if depth else None
                 self._image_seq += 1
                 self._image_time = t
         self._seq += 1
         self._latest = Published(
             seq=self._seq, snapshot=snap, image=self._image, image_seq=self._image_seq,
+            depth=self._depth,
             body_pos=d.xpos.copy(), body_quat=d.xquat.copy(), grab_point=self._grab_point(),
             rtf=self._rtf(), behind=self._behind, paused=self._paused, spring_force=force)
 

@@ -11,6 +11,11 @@ browser gets the newest camera frame only once it could show the previous one: a
 sending a frame, its stream thread makes PING_ROUND_TRIPS round trips through the page's
 message queue (a localStorage read, which the page answers in the frame that takes it in),
 and only then sends the next. A page then shows about one new image every two frames.
+
+Depth: in a camera view the frame goes out with its depth image (rendered at half the
+resolution), and the page composites the 3D overlays against it, so that the arm hides an
+overlay behind it. The depth is pushed back by DEPTH_SLACK, so that an overlay on what it
+marks (the target on the surface, the tip's sphere around the marker) is not hidden by it.
 """
 
 from __future__ import annotations
@@ -46,6 +51,8 @@ PING_KEY = "hvfc_viewer.ping"
 PING_TIMEOUT = 2.0  # [s] a browser that does not answer gets the next frame anyway
 PING_ROUND_TRIPS = 2  # frames a page draws between two images (one lets each overtake)
 JPEG_QUALITY = 85
+DEPTH_SLACK = 0.02  # [m] the camera view's depth pushed back by this (module docstring)
+FAR_DEPTH = 100.0  # [m] the letterbox's depth: behind everything
 SNAP_BACK_PERIOD = 0.25  # [s] a camera view puts a moved camera back at most this often
 
 
@@ -56,7 +63,7 @@ class ClientView:
     def __init__(self, client: viser.ClientHandle, camera: PinholeCamera, fovy: float,
                  gui_order: float, connected: Callable[[], bool] = lambda: True,
                  refuse: Callable[[str, viser.ClientHandle], None] | None = None,
-                 want_frame: Callable[[], None] = lambda: None) -> None:
+                 want_frame: Callable[[bool], None] = lambda depth: None) -> None:
         self.client, self.camera, self.fovy = client, camera, fovy  # fovy [rad]
         self._connected = connected
         self._refuse = refuse
@@ -65,6 +72,7 @@ class ClientView:
         self._lock = threading.Lock()
         self._cond = threading.Condition()
         self._frame: np.ndarray | None = None
+        self._depth: np.ndarray | None = None
         self._frame_seq = 0
         self._closed = False
         self.mode = "orbit"  # or "camera"
@@ -218,12 +226,13 @@ class ClientView:
             self.image.visible = visible
 
     # -- the image stream ----------------------------------------------------------------
-    def offer(self, frame: np.ndarray) -> None:
-        """The newest camera frame (RGB, W x H, with its 2D overlays drawn): the stream
-        thread sends it when this browser has taken the previous one (it asks for the next
-        with `want_frame`)."""
+    def offer(self, frame: np.ndarray, depth: np.ndarray | None = None) -> None:
+        """The newest camera frame (RGB, W x H, with its 2D overlays drawn) and its depth
+        image [m] if it has one (at 1/2 or full resolution): the stream thread sends it when
+        this browser has taken the previous one (it asks for the next with `want_frame`,
+        and for its depth in a camera view)."""
         with self._cond:
-            self._frame = frame
+            self._frame, self._depth = frame, depth
             self._frame_seq += 1
             self._cond.notify()
 
@@ -241,7 +250,7 @@ class ClientView:
     def _stream(self) -> None:
         sent = 0
         while True:
-            self._want_frame()  # ready for the next one
+            self._want_frame(self.mode == "camera")  # ready for the next one
             with self._cond:
                 if not self._closed and (self._frame is None or self._frame_seq == sent):
                     self._cond.wait(0.5)
@@ -249,11 +258,11 @@ class ClientView:
                     return
                 if self._frame is None or self._frame_seq == sent:
                     continue  # none yet: ask again
-                frame, sent = self._frame, self._frame_seq
+                frame, depth, sent = self._frame, self._depth, self._frame_seq
             if not self._connected():  # gone (its disconnect callback may still be coming)
                 return
             try:
-                if not self._show(frame):
+                if not self._show(frame, depth):
                     continue
                 self.images_sent += 1
                 for _ in range(PING_ROUND_TRIPS):
@@ -263,13 +272,15 @@ class ClientView:
             except Exception:  # the browser left: its view ends with it
                 return
 
-    def _show(self, frame: np.ndarray) -> bool:
+    def _show(self, frame: np.ndarray, depth: np.ndarray | None = None) -> bool:
         """Send `frame` the way this browser shows it now; False if it shows none."""
         with self._lock:
             mode, box, size, left = self.mode, self.letterbox, self.pip_size, self._left
         if mode == "camera":
+            if depth is not None:
+                depth = box.pad(depth + DEPTH_SLACK, self.H // depth.shape[0], FAR_DEPTH)
             self.client.scene.set_background_image(box.pad(frame), format="jpeg",
-                                                   jpeg_quality=JPEG_QUALITY)
+                                                   jpeg_quality=JPEG_QUALITY, depth=depth)
             with self._lock:
                 late = self._left != left
             if late:  # the view was left while this image was on its way: take it back
@@ -293,7 +304,7 @@ class Views:
     def __init__(self, server: viser.ViserServer, camera: PinholeCamera, fovy: float,
                  gui_order: float,
                  refuse: Callable[[str, viser.ClientHandle], None] | None = None,
-                 want_frame: Callable[[], None] = lambda: None) -> None:
+                 want_frame: Callable[[bool], None] = lambda depth: None) -> None:
         self._server, self.camera, self.fovy, self.gui_order = server, camera, fovy, gui_order
         self._refuse, self._want_frame = refuse, want_frame
         self._views: dict[int, ClientView] = {}
@@ -323,9 +334,9 @@ class Views:
         with self._lock:
             return list(self._views.values())
 
-    def offer(self, frame: np.ndarray) -> None:
+    def offer(self, frame: np.ndarray, depth: np.ndarray | None = None) -> None:
         for view in self.all():
-            view.offer(frame)
+            view.offer(frame, depth)
 
     def close(self) -> None:
         for view in self.all():
