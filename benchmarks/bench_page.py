@@ -64,7 +64,7 @@ SHARED = ("/robot", "/floor", "/surface", "/eth_camera", "/gizmo", "/tool_tip", 
 def node(app: App, name: str):
     """A shared scene node's handle: a robot body frame list for /robot."""
     if name == "/robot":
-        return list(app.mirror._body_frames.values())
+        return list(app.mirror._frames.values())
     return [app.server.scene._handle_from_node_name[name]]
 
 
@@ -151,6 +151,11 @@ def main() -> None:
             page.get_by_role("button", name=CAMERA_VIEW_LABEL).click()
             time.sleep(2.0)
             report("camera view", cost(page))
+            for name in ("/gizmo", "/line_of_sight"):
+                set_visible(app, [name], False)
+                time.sleep(0.5)
+                report(f"camera view without {name}", cost(page))
+                set_visible(app, [name], True)
             ctx.close()
             for dpr in args.dpr:
                 ctx, page = open_page(f"?fixedDpr={dpr}")

@@ -400,3 +400,25 @@ def test_a_refused_case_is_a_row_without_metrics_and_is_not_run(tmp_path):
     summary = (tmp_path / "out" / "summary.md").read_text()
     assert f"- case 1 (surface.rpy_deg.1 = 45): {spec.cases[1].refused}" in summary
     assert "| hvfc | " in summary and "| 1 | 0 |" in summary  # refused 1, raised 0
+
+
+def test_the_summary_gives_the_touch_down_peak_by_the_surfaces_tilt():
+    """Where the tilt varies, summary.md's touch-down table: per law, the runs and the
+    largest `impact_force_max_N` on surfaces tilted up to 35 deg and steeper; refused and
+    raised rows are not runs."""
+    from types import SimpleNamespace
+
+    from hvfc_viewer.study.sweep_figures import _touch_down
+
+    def row(law, tilt, peak, **kw):
+        return {"law": law, "surface_tilt_deg": str(tilt), "impact_force_max_N": str(peak),
+                "refused": "", "error": "", **kw}
+
+    rows = [row("hvfc", 0.0, 7.5), row("hvfc", 31.5, 9.2), row("hvfc", 41.0, 29.4),
+            row("extended", 35.0, 9.4), row("extended", 44.0, 29.6),
+            row("extended", 10.0, "", refused="off the surface"),
+            row("extended", 20.0, 99.0, error="RuntimeError: x")]
+    lines = _touch_down(SimpleNamespace(laws=["hvfc", "extended"]), rows)
+    assert "| hvfc | 2, 9.2 | 1, 29.4 |" in lines
+    assert "| extended | 1, 9.4 | 1, 29.6 |" in lines
+    assert _touch_down(SimpleNamespace(laws=["hvfc"]), rows[:1]) == []  # one tilt: no table

@@ -86,6 +86,7 @@ def compute_metrics(loop: Loop, wall_s: float) -> dict:
         "tau_max_Nm": float(np.max(np.abs(a["tau"]))),
         "tau_max_ratio": float(np.max(np.abs(a["tau"]) / np.abs(loop.guard.limits))),
         "zeta_dot_n_min": float(zeta_n_min),
+        "surface_tilt_deg": float(np.degrees(np.arccos(np.clip(n[2], -1.0, 1.0)))),
         "grazing": bool(zeta_n_min < GRAZING),
         "marker_lost_frames": int(loop.marker_lost_frames),
         "safety_stops": int(loop.safety_stops),

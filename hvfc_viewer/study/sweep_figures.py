@@ -26,6 +26,7 @@ from .sweep_spec import SweepSpec, lookup
 LOG_FLOOR = 1e-4  # errors below this are drawn at it on the log axes
 GRAZING = 0.5  # |zeta . n| below which the runner flags a grazing view
 DPI = 120
+TOUCH_DOWN_TILT_DEG = 35.0  # [deg] the surfaces the touch-down goal is for (<= 2 f_d)
 # Units of the scenario keys a sweep varies most (assets/scenarios/default.toml lists all).
 UNITS = {
     "duration": "s", "surface.point": "m", "surface.rpy_deg": "deg", "surface.size": "m",
@@ -238,6 +239,29 @@ def _range(values: list[float]) -> str:
     return f"{min(values):g} .. {max(values):g}" if values else "none"
 
 
+def _touch_down(spec: SweepSpec, rows: list[dict]) -> list[str]:
+    """Where the surface's tilt varies: the touch-down's peak force per law, on surfaces
+    tilted up to TOUCH_DOWN_TILT_DEG and steeper (the extended law's goal: <= 2 f_d there)."""
+    run = [r for r in rows if was_run(r) and math.isfinite(num(r, "surface_tilt_deg"))]
+    if len({round(num(r, "surface_tilt_deg"), 6) for r in run}) < 2:
+        return []
+    lim = TOUCH_DOWN_TILT_DEG
+    lines = ["", "## Touch-down", "",
+             "The peak contact force within the force ramp after the first contact "
+             "(`impact_force_max_N`), max over the runs, by the surface's tilt from the "
+             "horizontal (`surface_tilt_deg`):", "",
+             f"| law | tilt <= {lim:g} deg: runs, peak max [N] | tilt > {lim:g} deg: runs, "
+             "peak max [N] |", "|---|---|---|"]
+    for law in spec.laws:
+        cells = []
+        for steep in (False, True):
+            at = [num(r, "impact_force_max_N") for r in run if r["law"] == law
+                  and (num(r, "surface_tilt_deg") > lim) == steep]
+            cells.append(f"{len(at)}, {max(at, default=math.nan):.3g}")
+        lines.append(f"| {law} | " + " | ".join(cells) + " |")
+    return lines
+
+
 def write_summary(spec: SweepSpec, rows: list[dict], out: pathlib.Path,
                   figures: list[pathlib.Path], ran: int, wall_s: float, engine: str) -> None:
     """OUT/summary.md: the spec, per law the successes and the error ranges, per parameter
@@ -292,6 +316,7 @@ def write_summary(spec: SweepSpec, rows: list[dict], out: pathlib.Path,
                 at = [r for r in rows if r["law"] == law and num(r, col) == v and was_run(r)]
                 cells.append(f"{sum(flag(r, 'success') for r in at)}/{len(at)}")
             lines.append(f"| {v:g} | " + " | ".join(cells) + " |")
+    lines += _touch_down(spec, rows)
     refused = [r for r in rows if r.get("refused") and r["law"] == spec.laws[0]]
     if refused:
         lines += ["", "## Refused by the rig at their start (not run)", ""]
