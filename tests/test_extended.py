@@ -9,7 +9,13 @@ import numpy as np
 import pytest
 
 from hvfc_viewer.control import layout
-from hvfc_viewer.control.extended import ExtendedGains, axis_hold_torque, extended_force
+from hvfc_viewer.control.extended import (
+    GRAZE_MAX,
+    ExtendedGains,
+    axis_hold_torque,
+    extended_force,
+    grazing_scale,
+)
 from hvfc_viewer.control.law import Gains, Measurements, References, hvfc, pvfc
 from hvfc_viewer.rig.camera import PinholeCamera
 from hvfc_viewer.rig.robot import MARKER_RADIUS, Q0_DEG, PandaModel
@@ -84,7 +90,7 @@ def test_the_axis_hold_acts_in_the_nullspace_only(robot):
 
 def test_with_its_terms_off_the_extended_law_is_hvfc():
     sc = scenario_from_dict({"duration": 1.0, "controller": {
-        "K_ff": 0.0, "K_o": 0.0, "B_o": 0.0, "press_first": False}})
+        "K_ff": 0.0, "K_o": 0.0, "B_o": 0.0, "press_first": False, "c_graze": 0.0}})
     logs = {}
     for law in ("hvfc", "extended"):
         loop = Loop(sc, vision="project", law=law)
@@ -97,11 +103,59 @@ def test_with_its_terms_off_the_extended_law_is_hvfc():
     np.testing.assert_array_equal(logs["hvfc"]["tau"], logs["extended"]["tau"])
 
 
+def test_the_grazing_scale_is_the_papers_loop_gain_at_c_graze():
+    """k_f's scale is (c_graze / c)^2, c = |zeta . F_e| / ||F_e||, below c_graze and in
+    contact, at most GRAZE_MAX; 1 elsewhere: out of contact, above c_graze, with no force
+    to read a direction from, or with c_graze = 0."""
+    xp = ExtendedGains(c_graze=0.1).packed(np.array([0.0, 0.0, -1.0]), 0.001)
+    zeta = np.array([np.cos(0.04), 0.0, -np.sin(0.04)])  # 0.04 rad above the surface
+    F_e = np.array([0.0, 0.0, -8.0])  # normal to it: c = sin(0.04)
+    c = np.sin(0.04)
+    assert grazing_scale(xp, 1.0, F_e, zeta) == pytest.approx((0.1 / c) ** 2, rel=1e-12)
+    flat = np.array([1.0, 0.0, -0.001])
+    assert grazing_scale(xp, 1.0, F_e, flat / np.linalg.norm(flat)) == GRAZE_MAX
+    assert grazing_scale(xp, 0.0, F_e, zeta) == 1.0  # not in contact
+    assert grazing_scale(xp, 1.0, np.array([0.0, 0.0, -0.2]), zeta) == 1.0  # no force
+    steep = np.array([0.0, 0.6, -0.8])
+    assert grazing_scale(xp, 1.0, F_e, steep) == 1.0  # c = 0.8
+    off = ExtendedGains(c_graze=0.0).packed(np.array([0.0, 0.0, -1.0]), 0.001)
+    assert grazing_scale(off, 1.0, F_e, zeta) == 1.0
+
+
 def test_extended_gains_are_validated_by_name():
     with pytest.raises(ConfigError, match="controller.K_ff: must be <= 1.5"):
         scenario_from_dict({"controller": {"K_ff": 3.0}})
     with pytest.raises(ConfigError, match="controller.press_first: expected true or false"):
         scenario_from_dict({"controller": {"press_first": 1}})
+    with pytest.raises(ConfigError, match="controller.c_graze: must be <= 1"):
+        scenario_from_dict({"controller": {"c_graze": 2.0}})
+
+
+# -- grazing views (the grazing sweep's lowest cameras) ------------------------------------
+def grazing_scene(elevation_deg: float) -> dict:
+    """The grazing sweep's case: the camera 1.415 m from the touch-down point at this
+    elevation above a horizontal surface (|zeta . n| = sin(elevation))."""
+    c = np.array([0.583, 0.162, 0.257 + MARKER_RADIUS])
+    u = np.array([1.45 - 0.583, 0.65 - 0.162, 0.0])
+    u /= np.linalg.norm(u)
+    e = np.radians(elevation_deg)
+    return {"duration": 20.0, "surface": {"point": [0.583, 0.162, 0.257], "rpy_deg": [0, 0, 0]},
+            "camera": {"look_at": c.tolist(),
+                       "position": (c + 1.415 * (np.cos(e) * u + [0, 0, np.sin(e)])).tolist()},
+            "target": {"pixel": [345.0, 239.5]}}
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("elevation", [1.0, 0.3])
+def test_the_extended_law_converges_at_grazing_views_where_hvfc_does_not(elevation):
+    """Goal: converge further toward |zeta . n| -> 0 than the paper's law. At 1 deg and
+    0.3 deg (|zeta . n| 0.016 and 0.004) the paper's force loop is still ~0.75 and 2.3 N off
+    after 20 s; the extended law's (c_graze) is within 0.3 N, the tip on its pixel."""
+    sc = scenario_from_dict(grazing_scene(elevation))
+    paper, ext = (run(sc, vision="project", law=law) for law in ("hvfc", "extended"))
+    assert ext["zeta_dot_n_min"] < 0.02 and ext["link_contact_fraction"] == 0.0
+    assert ext["force_error_final_N"] < 0.3 and ext["pixel_error_final_px"] < 1.0, ext
+    assert paper["force_error_final_N"] > 0.5, paper
 
 
 # -- the goals, on the Case 1 ellipse (slow) --------------------------------------------

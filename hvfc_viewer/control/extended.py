@@ -29,10 +29,21 @@ is HVFC exactly.
   sight, gave a softer Case 1 touch-down, 4.0 N of error instead of 6.3, but at grazing
   views the line of sight meets the surface far away: it lost the slopes sweep's case at
   |zeta . n| = 0.1 that HVFC converges in. Not kept.)
+- **The force loop kept fast at grazing views** (`c_graze`, default 0.1): along zeta the
+  paper's force loop sees the contact through its normal: a push along zeta presses by
+  (zeta . n) per metre, and zeta^T F_e is (zeta . n) of the normal force, so the loop's gain
+  falls as (zeta . n)^2 (Remark 2's grazing warning): at |zeta . n| = 0.016 the force takes
+  ~8 s to settle (the grazing sweep). Where c = |zeta . F_e| / ||F_e||, the measured force's
+  direction (no surface normal is known), is below `c_graze` in contact, k_f is scaled by
+  (c_graze / c)^2, at most GRAZE_MAX: the loop is then as fast as the paper's at
+  |zeta . n| = c_graze, down to |zeta . n| = c_graze / sqrt(GRAZE_MAX) = 0.02, and 25 times
+  the paper's below. (A larger scale lost the contact at |zeta . n| < 0.01: a push along a
+  line of sight that nearly grazes the surface slides the tip along it, off its edge.)
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -51,6 +62,7 @@ from .layout import (
     X_BO,
     X_FF,
     X_FF_RATE,
+    X_GRAZE,
     X_KO,
     X_PRESS,
     X_SIZE,
@@ -58,6 +70,8 @@ from .layout import (
 
 _OPTS = KERNEL_OPTS
 FF_RATE = 20.0  # [N/s] the feed-forward force changes at most this fast
+GRAZE_MAX = 25.0  # [-] the largest scale of k_f at grazing views (c down to c_graze / 5)
+GRAZE_MIN_FORCE = 0.5  # [N] the force's direction is read only above this
 
 
 @dataclass(frozen=True)
@@ -68,6 +82,7 @@ class ExtendedGains:
     K_o: float = 2.0  # [N m/rad] the tool's axis held in the nullspace ...
     B_o: float = 0.5  # [N m s/rad] ... with this damping
     press_first: bool = True  # [-] while the force ramps up after the touch, hold the slide
+    c_graze: float = 0.1  # [-] below this |zeta . F_e| / ||F_e||, k_f scaled up (grazing)
 
     def __post_init__(self) -> None:
         if not isinstance(self.press_first, bool):
@@ -76,6 +91,8 @@ class ExtendedGains:
         object.__setattr__(self, "K_ff", number("controller.K_ff", self.K_ff, 0.0, 1.5))
         object.__setattr__(self, "K_o", number("controller.K_o", self.K_o, 0.0, 100.0))
         object.__setattr__(self, "B_o", number("controller.B_o", self.B_o, 0.0, 10.0))
+        object.__setattr__(self, "c_graze", number("controller.c_graze", self.c_graze, 0.0,
+                                                   1.0))
 
     def packed(self, axis0: np.ndarray, dt: float) -> np.ndarray:
         """The parameters (layout X_*), with the axis to hold [world]."""
@@ -84,6 +101,7 @@ class ExtendedGains:
         p[X_AXIS:X_AXIS + 3] = axis0
         p[X_FF_RATE] = FF_RATE * dt
         p[X_PRESS] = float(self.press_first)
+        p[X_GRAZE] = self.c_graze
         return p
 
 
@@ -94,6 +112,20 @@ def touch_down_scale(xparams, in_contact, f_ref, f_d):
     if xparams[X_PRESS] > 0.0 and in_contact > 0.0 and f_ref < f_d:
         return f_ref / f_d
     return 1.0
+
+
+@njit("float64(float64[:], float64, float64[:], float64[:])", **_OPTS)
+def grazing_scale(xparams, in_contact, F_e, zeta):
+    """k_f's scale: (c_graze / c)^2 in contact where c = |zeta . F_e| / ||F_e|| < c_graze,
+    at most GRAZE_MAX; else 1 (see the module)."""
+    c0 = xparams[X_GRAZE]
+    mag = math.sqrt(F_e[0] * F_e[0] + F_e[1] * F_e[1] + F_e[2] * F_e[2])
+    if c0 <= 0.0 or in_contact <= 0.0 or mag < GRAZE_MIN_FORCE:
+        return 1.0
+    c = abs(zeta[0] * F_e[0] + zeta[1] * F_e[1] + zeta[2] * F_e[2]) / mag
+    if c >= c0:
+        return 1.0
+    return min(GRAZE_MAX, (c0 / max(c, 1e-12)) ** 2)
 
 
 @njit("void(float64[:], float64[:], float64[:], float64[:], float64[:], float64[:], "

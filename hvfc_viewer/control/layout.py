@@ -75,7 +75,7 @@ REASONS = ("none", "non-finite state", "torque limit held", "force bound held",
 # the nullspace tool-axis hold's stiffness [N m/rad] and damping [N m s/rad], and the axis
 # it holds (3, world; set at reset)
 # the feed-forward force's rate limit [N per tick], press-then-slide (0/1)
-X_FF, X_KO, X_BO, X_AXIS, X_FF_RATE, X_PRESS, X_SIZE = 0, 1, 2, 3, 6, 7, 8
+X_FF, X_KO, X_BO, X_AXIS, X_FF_RATE, X_PRESS, X_GRAZE, X_SIZE = 0, 1, 2, 3, 6, 7, 8, 9
 # The laws, by their id in the compiled step, and their names
 LAW_HVFC, LAW_PVFC, LAW_EXTENDED = 0, 1, 2
 LAW_NAMES = ("hvfc", "pvfc", "extended")

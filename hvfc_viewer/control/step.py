@@ -20,7 +20,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from .extended import axis_hold_torque, extended_force, touch_down_scale
+from .extended import axis_hold_torque, extended_force, grazing_scale, touch_down_scale
 from .kernels import desired_force, force_reference, guard, law, line_of_sight
 from .layout import (
     A1,
@@ -28,6 +28,7 @@ from .layout import (
     F_BLEND,
     F_DIR,
     F_FD,
+    G_KF,
     G_KS,
     KERNEL_OPTS,
     LAW_EXTENDED,
@@ -111,6 +112,8 @@ def controller_step(J, M, C, dJ, g, x, Jw, axis, q, dq, p, seen, F_e, tau_e, p_d
         k_s *= touch_down_scale(xparams, fstate[S_CONTACT], f_ref, f_d)
     for r in range(3):
         gains_w[G_KS + r] *= k_s
+    if law_id == LAW_EXTENDED:  # the force loop as fast at grazing views (extended.py)
+        gains_w[G_KF] *= grazing_scale(xparams, fstate[S_CONTACT], F_e, zeta)
     law(J, M, C, dJ, g, x, q, dq, p, F_e, tau_e, p_d, F_d, q_d, gains_w, cam,
         law_id != LAW_PVFC, zeta, out)
     if law_id == LAW_EXTENDED:  # HVFC plus its terms (extended.py), faded with the vision

@@ -185,7 +185,13 @@ def metrics_vs_key(spec: SweepSpec, rows: list[dict], path: pathlib.Path) -> pat
     """A 1-D grid: pixel errors, force errors, peak force and contact fraction against the
     key, one colour per law."""
     (key,) = spec.grid_keys
-    by_case = {c.case_id: c for c in spec.cases}
+    values = {c.case_id: np.atleast_1d(np.asarray(lookup(c.doc, key), float))
+              for c in spec.cases}
+    if len(next(iter(values.values()))) > 1:  # a vector: along its element that varies most
+        spread = np.ptp(np.array(list(values.values())), axis=0)
+        k = int(np.argmax(spread))
+        key = f"{key}.{k}"
+        values = {cid: v[k:k + 1] for cid, v in values.items()}
     fig = Figure(figsize=(9.0, 6.5), dpi=DPI)
     axes = fig.subplots(2, 2, sharex=True).ravel()
     panels = (("pixel error [px]", (("pixel_error_rms_px", "-", "RMS"),
@@ -196,7 +202,7 @@ def metrics_vs_key(spec: SweepSpec, rows: list[dict], path: pathlib.Path) -> pat
               ("contact [% of ticks]", (("contact_fraction", "-", "contact"),)))
     for i, law in enumerate(spec.laws):
         mine = [r for r in rows if r["law"] == law and was_run(r)]
-        xs = [float(lookup(by_case[r["case_id"]].doc, key)) for r in mine]
+        xs = [float(values[r["case_id"]][0]) for r in mine]
         order = sorted(range(len(xs)), key=xs.__getitem__)
         for ax, (_title, series) in zip(axes, panels, strict=True):
             for col, ls, what in series:
