@@ -13,6 +13,7 @@ import subprocess
 import sys
 import time
 
+import numpy as np
 import pytest
 from conftest import require_extra
 
@@ -162,14 +163,15 @@ def test_base_is_relative_to_the_spec_or_a_shipped_name(tmp_path):
     spec = load_spec(write(tmp_path / "sub", 'base = "mine.toml"\nlaws = ["pvfc"]\n'))
     assert spec.base == tmp_path / "sub" / "mine.toml" and len(spec.cases) == 1
     assert spec.cases[0].doc == {"duration": 3.0} and spec.laws == ("pvfc",)
-    assert set(shipped_sweeps()) == {"slopes", "gains", "friction"}
+    assert set(shipped_sweeps()) == {"slopes", "gains", "friction", "grazing"}
 
 
 def test_the_shipped_sweeps_load_by_name_and_cover_what_they_say():
     from hvfc_viewer.paths import SCENARIOS_DIR
 
-    slopes, gains, friction = (load_spec(n) for n in ("slopes", "gains", "friction"))
-    for spec in (slopes, gains, friction):
+    slopes, gains, friction, grazing = (load_spec(n)
+                                        for n in ("slopes", "gains", "friction", "grazing"))
+    for spec in (slopes, gains, friction, grazing):
         assert spec.laws == ("hvfc", "pvfc", "extended") and spec.vision == "project"
     assert len(slopes.cases) == 81
     assert {c.params["surface.rpy_deg.0"] for c in slopes.cases} == set(range(-40, 41, 10))
@@ -180,6 +182,15 @@ def test_the_shipped_sweeps_load_by_name_and_cover_what_they_say():
     assert friction.base == SCENARIOS_DIR / "case1_ellipse.toml"
     mus = [c.params["surface.friction"] for c in friction.cases]
     assert mus[0] == 0.0 and mus[-1] == 0.5 and 0.3 in mus
+    # grazing: the camera 1.415 m from the touch-down point, at elevations 45 .. 0.3 deg
+    look_at = np.array(grazing.fixed["camera.look_at"])
+    rel = np.array([[c.params[f"camera.position.{i}"] for i in range(3)]
+                    for c in grazing.cases]) - look_at
+    distance = np.linalg.norm(rel, axis=1)
+    elevations = np.degrees(np.arcsin(rel[:, 2] / distance))
+    assert elevations[0] == pytest.approx(45.0, abs=0.05)
+    assert elevations[-1] == pytest.approx(0.3, abs=0.05) and np.all(np.diff(elevations) < 0)
+    np.testing.assert_allclose(distance, 1.415, atol=1e-3)
 
 
 @pytest.mark.parametrize("body, message", [
