@@ -9,7 +9,13 @@ import numpy as np
 import pytest
 
 from hvfc_viewer.control import layout
-from hvfc_viewer.control.extended import ExtendedGains, axis_hold_torque, extended_force
+from hvfc_viewer.control.extended import (
+    ExtendedGains,
+    axis_hold_torque,
+    extended_force,
+    touch_down_damping,
+    touch_down_scale,
+)
 from hvfc_viewer.control.law import Gains, Measurements, References, hvfc, pvfc
 from hvfc_viewer.rig.camera import PinholeCamera
 from hvfc_viewer.rig.robot import MARKER_RADIUS, Q0_DEG, PandaModel
@@ -82,9 +88,33 @@ def test_the_axis_hold_acts_in_the_nullspace_only(robot):
     np.testing.assert_allclose(terms.J @ np.linalg.solve(terms.M, tau), 0.0, atol=1e-12)
 
 
+def test_the_touch_down_terms_act_only_while_the_force_ramps_up():
+    """Press, then slide: the vision scale (f_ref / f_d)^2 while the reference ramps up in
+    contact, reached from 1 at 1 / T_press at most, back to 1 at once; the touch-down
+    damping -B_t zeta zeta^T dx over the same span."""
+    dt = 0.001
+    xp = ExtendedGains(T_press=0.4, B_t=5.0).packed(np.array([0.0, 0.0, -1.0]), dt)
+    held = np.zeros(1)
+    assert touch_down_scale(xp, 0.0, 0.3, 8.0, held) == 1.0  # no contact yet
+    scales = [touch_down_scale(xp, 1.0, 0.3, 8.0, held) for _ in range(500)]
+    np.testing.assert_allclose(np.diff(scales[:100]), -dt / 0.4, rtol=1e-9)
+    assert scales[-1] == pytest.approx(1.0 - (1.0 - (0.3 / 8.0) ** 2))
+    assert touch_down_scale(xp, 1.0, 8.0, 8.0, held) == 1.0  # f_d reached
+    off = ExtendedGains(press_first=False).packed(np.zeros(3), dt)
+    assert touch_down_scale(off, 1.0, 0.3, 8.0, np.zeros(1)) == 1.0
+    zeta, dx = np.array([0.0, 0.6, 0.8]), np.array([0.01, -0.02, 0.03])
+    dF = np.zeros(3)
+    touch_down_damping(xp, 1.0, 4.0, 8.0, zeta, dx, dF)
+    np.testing.assert_allclose(dF, -5.0 * (zeta @ dx) * zeta, rtol=1e-12)
+    for contact, f_ref in ((0.0, 4.0), (1.0, 8.0)):
+        dF = np.zeros(3)
+        touch_down_damping(xp, contact, f_ref, 8.0, zeta, dx, dF)
+        assert not dF.any()
+
+
 def test_with_its_terms_off_the_extended_law_is_hvfc():
     sc = scenario_from_dict({"duration": 1.0, "controller": {
-        "K_ff": 0.0, "K_o": 0.0, "B_o": 0.0, "press_first": False}})
+        "K_ff": 0.0, "K_o": 0.0, "B_o": 0.0, "press_first": False, "B_t": 0.0}})
     logs = {}
     for law in ("hvfc", "extended"):
         loop = Loop(sc, vision="project", law=law)
@@ -102,6 +132,10 @@ def test_extended_gains_are_validated_by_name():
         scenario_from_dict({"controller": {"K_ff": 3.0}})
     with pytest.raises(ConfigError, match="controller.press_first: expected true or false"):
         scenario_from_dict({"controller": {"press_first": 1}})
+    with pytest.raises(ConfigError, match="controller.B_t: must be <= 100"):
+        scenario_from_dict({"controller": {"B_t": 500.0}})
+    with pytest.raises(ConfigError, match="controller.T_press"):
+        scenario_from_dict({"controller": {"T_press": -1.0}})
 
 
 # -- the goals, on the Case 1 ellipse (slow) --------------------------------------------
@@ -132,11 +166,25 @@ def test_the_extended_law_tracks_the_ellipse(case1_runs):
 def test_the_extended_law_wipes_in_contact(case1_runs):
     """Goal: contact >= 99.5 % of the ticks; the raw force-norm error over the wiping
     (from metrics.start, 5 s) <= 1.5 N, only the tool touching. (From the first contact on,
-    the touch-down's single-tick lift-off is still in it: README, not met there.)"""
+    the touch-down included: the next test.)"""
     m, log = case1_runs["extended"]
     assert m["contact_fraction"] >= 0.995 and m["link_contact_fraction"] == 0.0
     raw, _, _ = force_errors_since_contact(log, 0.001)
     assert raw[log["t"] >= 5.0].max() <= 1.5
+
+
+@pytest.mark.slow
+def test_the_extended_law_holds_the_force_from_the_first_contact_on(case1_runs):
+    """Goal (the paper's bound): the raw force-norm error <= 1.5 N from the first contact on,
+    the touch-down's impact and force ramp included: no lift-off while the tip slides to
+    the ellipse's start (press, then slide; the touch-down damping). HVFC's touch-down
+    loses the contact for a tick (~5 N)."""
+    m, log = case1_runs["extended"]
+    raw, _, since = force_errors_since_contact(log, 0.001)
+    assert since.any() and m["force_error_max_N"] <= 1.5 and raw[since].max() <= 1.5
+    touched = np.flatnonzero(log["contact"] > 0.5)
+    assert np.all(log["contact"][touched[0]:] > 0.5)
+    assert case1_runs["hvfc"][0]["force_error_max_N"] > 1.5
 
 
 TIP0 = PandaModel().tool_position(np.deg2rad(Q0_DEG))

@@ -22,13 +22,26 @@ is HVFC exactly.
   start, tau_o = J_w^T (K_o (a x a_0) - B_o w), w = J_w dq, acts through the nullspace
   projector, N^T tau_o = tau_o - J^T Lambda J M^-1 tau_o: it leaves the tip's task
   untouched (eq. 9: J M^-1 N^T = 0).
-- **Press, then slide** (`press_first`, default on): while the force reference ramps up
-  after a touch, the vision stiffness is scaled by f_ref / f_d, so the tip does not slide
-  before it presses (a sliding contact at a fraction of f_d is the easiest to lift off).
+- **Press, then slide** (`press_first`, default on; `T_press`, default 0.4 s): while the
+  force reference ramps up after a touch, the vision stiffness is scaled by (f_ref / f_d)^2,
+  so the tip does not slide fast before it presses (MuJoCo's soft frictional contact lifts
+  a sliding tip by ~mu 2 timeconst dampratio^2 v_t, README: at a fraction of f_d a slide
+  of a few cm/s lifts it off; squared, the scale stays low further into the ramp than
+  f_ref / f_d, which let a 25 % slower ramp lift off). The scale falls from 1 no faster
+  than 1 / T_press: cut at once, at the touch, the vision force that was carrying the tip
+  across the image goes into the contact (Case 1: 3.3 N against a reference of 0.4 N);
+  T_press = 0 cuts at once.
   (Holding the slide from the start as well, so that the tip comes down along the line of
   sight, gave a softer Case 1 touch-down, 4.0 N of error instead of 6.3, but at grazing
   views the line of sight meets the surface far away: it lost the slopes sweep's case at
   |zeta . n| = 0.1 that HVFC converges in. Not kept.)
+- **Touch-down damping** (`B_t`, default 5 N s/m): while the force reference ramps up in
+  contact, extra damping along the line of sight, F_t = -B_t zeta zeta^T dx, on top of
+  the paper's K_v (10 N s/m). The impact leaves the contact's penetration ringing (the
+  soft contact's own dampratio 0.3) while the tip still slides; the damping lowers the
+  rebound that lifts it off before the force has built up. Not faded with the
+  vision weight: the force loop runs on while the marker is unseen. Its price is a bias
+  of B_t zeta^T dx on the force while the tip slides along the surface, so it stays small.
 """
 
 from __future__ import annotations
@@ -49,10 +62,12 @@ from .layout import (
     O_LAMBDA,
     X_AXIS,
     X_BO,
+    X_BT,
     X_FF,
     X_FF_RATE,
     X_KO,
     X_PRESS,
+    X_PRESS_RATE,
     X_SIZE,
 )
 
@@ -68,6 +83,8 @@ class ExtendedGains:
     K_o: float = 2.0  # [N m/rad] the tool's axis held in the nullspace ...
     B_o: float = 0.5  # [N m s/rad] ... with this damping
     press_first: bool = True  # [-] while the force ramps up after the touch, hold the slide
+    T_press: float = 0.4  # [s] ... the vision scale falling from 1 no faster than 1 / T_press
+    B_t: float = 5.0  # [N s/m] damping along the line of sight while the force ramps up
 
     def __post_init__(self) -> None:
         if not isinstance(self.press_first, bool):
@@ -76,6 +93,9 @@ class ExtendedGains:
         object.__setattr__(self, "K_ff", number("controller.K_ff", self.K_ff, 0.0, 1.5))
         object.__setattr__(self, "K_o", number("controller.K_o", self.K_o, 0.0, 100.0))
         object.__setattr__(self, "B_o", number("controller.B_o", self.B_o, 0.0, 10.0))
+        object.__setattr__(self, "T_press", number("controller.T_press", self.T_press, 0.0,
+                                                   5.0))
+        object.__setattr__(self, "B_t", number("controller.B_t", self.B_t, 0.0, 100.0))
 
     def packed(self, axis0: np.ndarray, dt: float) -> np.ndarray:
         """The parameters (layout X_*), with the axis to hold [world]."""
@@ -84,16 +104,33 @@ class ExtendedGains:
         p[X_AXIS:X_AXIS + 3] = axis0
         p[X_FF_RATE] = FF_RATE * dt
         p[X_PRESS] = float(self.press_first)
+        p[X_BT] = self.B_t
+        p[X_PRESS_RATE] = dt / self.T_press if self.T_press > 0.0 else 1.0
         return p
 
 
-@njit("float64(float64[:], float64, float64, float64)", **_OPTS)
-def touch_down_scale(xparams, in_contact, f_ref, f_d):
-    """The vision stiffness's scale: f_ref / f_d while the reference ramps up in contact
-    (press, then slide), else 1."""
+@njit("float64(float64[:], float64, float64, float64, float64[:])", **_OPTS)
+def touch_down_scale(xparams, in_contact, f_ref, f_d, held):
+    """The vision stiffness's scale (press, then slide): (f_ref / f_d)^2 while the reference
+    ramps up in contact, else 1, reached from above no faster than X_PRESS_RATE a tick.
+    `held[0]` = 1 - the scale (state)."""
+    target = 0.0
     if xparams[X_PRESS] > 0.0 and in_contact > 0.0 and f_ref < f_d:
-        return f_ref / f_d
-    return 1.0
+        r = f_ref / f_d
+        target = 1.0 - r * r
+    held[0] = min(target, held[0] + xparams[X_PRESS_RATE])
+    return 1.0 - held[0]
+
+
+@njit("void(float64[:], float64, float64, float64, float64[:], float64[:], float64[:])",
+      **_OPTS)
+def touch_down_damping(xparams, in_contact, f_ref, f_d, zeta, dx, dF):
+    """dF -= B_t zeta zeta^T dx while the reference ramps up in contact (see the module)."""
+    b = xparams[X_BT]
+    if b > 0.0 and in_contact > 0.0 and f_ref < f_d:
+        v = zeta[0] * dx[0] + zeta[1] * dx[1] + zeta[2] * dx[2]
+        for r in range(3):
+            dF[r] -= b * v * zeta[r]
 
 
 @njit("void(float64[:], float64[:], float64[:], float64[:], float64[:], float64[:], "

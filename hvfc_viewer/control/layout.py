@@ -38,9 +38,10 @@ O_TAU, O_FC, O_TAU_NULL, O_ZETA, O_LAMBDA, O_DX, O_FT, O_V, O_PIX, O_FNET, O_SIZ
 # soft touch has held; the force-bound reflex (0/1) and the ticks in a row the bound has
 # been passed; the vision weight w in [0, 1] (1: the marker is seen) and the point [m]
 # that holds the tip's place across the image plane while it is not; the extended law's
-# feed-forward force [N] of the last tick (it is rate-limited).
-S_CONTACT, S_TICKS, S_FREF, S_TOUCH, S_REFLEX, S_OVER, S_W, S_HOLD, S_FF, S_SIZE = (
-    0, 1, 2, 3, 4, 5, 6, 7, 10, 13)
+# feed-forward force [N] of the last tick (it is rate-limited), and the share of the vision
+# stiffness that press-then-slide holds back (it rises at a limited rate).
+S_CONTACT, S_TICKS, S_FREF, S_TOUCH, S_REFLEX, S_OVER, S_W, S_HOLD, S_FF, S_PRESS, S_SIZE = (
+    0, 1, 2, 3, 4, 5, 6, 7, 10, 13, 14)
 
 # The safety layer's parameters (control/safety.py): the force bound [N] (NaN: 3 f_d), the
 # reflex's pull-back gain [-], the tool-tip speed limit [m/s] and its brake [N s/m], the
@@ -74,8 +75,10 @@ REASONS = ("none", "non-finite state", "torque limit held", "force bound held",
 # The extended law's parameters (control/extended.py): the velocity feed-forward's gain,
 # the nullspace tool-axis hold's stiffness [N m/rad] and damping [N m s/rad], and the axis
 # it holds (3, world; set at reset)
-# the feed-forward force's rate limit [N per tick], press-then-slide (0/1)
-X_FF, X_KO, X_BO, X_AXIS, X_FF_RATE, X_PRESS, X_SIZE = 0, 1, 2, 3, 6, 7, 8
+# the feed-forward force's rate limit [N per tick], press-then-slide (0/1), the touch-down
+# damping [N s/m], press-then-slide's largest fall of the vision scale per tick [-]
+X_FF, X_KO, X_BO, X_AXIS, X_FF_RATE, X_PRESS, X_BT, X_PRESS_RATE, X_SIZE = (
+    0, 1, 2, 3, 6, 7, 8, 9, 10)
 # The laws, by their id in the compiled step, and their names
 LAW_HVFC, LAW_PVFC, LAW_EXTENDED = 0, 1, 2
 LAW_NAMES = ("hvfc", "pvfc", "extended")

@@ -20,7 +20,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from .extended import axis_hold_torque, extended_force, touch_down_scale
+from .extended import axis_hold_torque, extended_force, touch_down_damping, touch_down_scale
 from .kernels import desired_force, force_reference, guard, law, line_of_sight
 from .layout import (
     A1,
@@ -60,6 +60,7 @@ from .layout import (
     S_CONTACT,
     S_FF,
     S_HOLD,
+    S_PRESS,
     S_W,
     Z_STOP,
 )
@@ -108,7 +109,8 @@ def controller_step(J, M, C, dJ, g, x, Jw, axis, q, dq, p, seen, F_e, tau_e, p_d
     gains_w = gains.copy()
     k_s = w
     if law_id == LAW_EXTENDED:  # press, then slide (extended.py)
-        k_s *= touch_down_scale(xparams, fstate[S_CONTACT], f_ref, f_d)
+        k_s *= touch_down_scale(xparams, fstate[S_CONTACT], f_ref, f_d,
+                                fstate[S_PRESS:S_PRESS + 1])
     for r in range(3):
         gains_w[G_KS + r] *= k_s
     law(J, M, C, dJ, g, x, q, dq, p, F_e, tau_e, p_d, F_d, q_d, gains_w, cam,
@@ -118,6 +120,9 @@ def controller_step(J, M, C, dJ, g, x, Jw, axis, q, dq, p, seen, F_e, tau_e, p_d
         extended_force(xparams, x, p_d, dp_d, zeta, gains, cam, fstate[S_FF:S_FF + 3], dF)
         for r in range(3):
             dF[r] *= w
+        # the touch-down damping (extended.py), not faded: the force loop runs on unseen
+        touch_down_damping(xparams, fstate[S_CONTACT], f_ref, f_d, zeta, dx, dF)
+        for r in range(3):
             out[O_FC + r] += dF[r]
             out[O_FNET + r] += dF[r]
         for k in range(n):
