@@ -177,6 +177,27 @@ def grazing_scene(elevation_deg: float) -> dict:
 
 
 @pytest.mark.slow
+@pytest.mark.parametrize("rpy", [(10, -40), (20, -30), (10, -30), (30, -20)],
+                         ids=lambda r: f"roll{r[0]}_pitch{r[1]}")
+def test_the_extended_law_converges_where_hvfc_does_on_the_slopes_grid(rpy):
+    """Goal: converge wherever the sweep finds the paper's law converging. The slopes
+    sweep's four HVFC successes nearest to grazing (|zeta . n| = 0.107-0.27), its 20 s runs:
+    both laws succeed (final < 1 px and < 0.3 N, not diverged, no safety stop)."""
+    from hvfc_viewer.study.sweep import run_case
+    from hvfc_viewer.study.sweep_spec import load_spec
+
+    spec = load_spec("slopes")
+    case = next(c for c in spec.cases if (c.params["surface.rpy_deg.0"],
+                                          c.params["surface.rpy_deg.1"]) == rpy)
+    rows = {law: run_case({"case": case.index, "case_id": case.case_id, "law": law,
+                           "params": case.params, "doc": case.doc, "vision": spec.vision})
+            for law in ("hvfc", "extended")}
+    for law, row in rows.items():
+        assert row["error"] == "" and row["success"], (law, row)
+    assert rows["extended"]["zeta_dot_n_min"] < 0.28
+
+
+@pytest.mark.slow
 @pytest.mark.parametrize("elevation", [1.0, 0.3])
 def test_the_extended_law_converges_at_grazing_views_where_hvfc_does_not(elevation):
     """Goal: converge further toward |zeta . n| -> 0 than the paper's law. At 1 deg and
@@ -294,3 +315,17 @@ def test_the_loop_linearised_at_contact_is_stable(rpy):
                 assert d == pytest.approx(abs(np.real(lam)) ** 5, rel=0.02)
         finally:
             loop.plant.close()
+
+
+def test_the_default_scenario_file_gives_the_extended_laws_defaults():
+    """default.toml lists every gain of the extended law at its default (the file is the
+    reference of the keys): its [controller] values equal ExtendedGains()'s."""
+    import dataclasses
+
+    import tomllib
+
+    from hvfc_viewer.paths import SCENARIOS_DIR
+
+    table = tomllib.loads((SCENARIOS_DIR / "default.toml").read_text())["controller"]
+    for f in dataclasses.fields(ExtendedGains):
+        assert table[f.name] == getattr(ExtendedGains(), f.name), f.name
