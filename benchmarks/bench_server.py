@@ -5,7 +5,7 @@ the camera image it shows changes.
 
     python benchmarks/bench_server.py [--seconds 10] [--clients 1 4] [--browser]
                                       [--viewport 1280 800] [--views orbit camera] [--nice N]
-                                      [--browser-clients 0]
+                                      [--browser-clients 0] [--query '?fixedDpr=0.5']
 
 Clients are headless websocket clients speaking viser's protocol (tests/viser_client.py).
 The chromium page (Debian's, headless, software WebGL) is measured in the page itself
@@ -59,9 +59,10 @@ def click_latency(app: App, client: ViserTestClient, client_id: int,
     return np.array(lat)
 
 
-def measure(n_clients: int, seconds: float, view: str | None = None, nice: int = 0) -> None:
+def measure(n_clients: int, seconds: float, view: str | None = None, nice: int = 0,
+            query: str = "") -> None:
     """One run: `n_clients` headless clients, plus a chromium page in `view` ("orbit" or
-    "camera") if given, its threads at niceness `nice`."""
+    "camera") if given, its threads at niceness `nice`, loaded with the URL `query`."""
     app = App(port=free_port()).start()
     pw = chromium = page = None
     if view is not None:  # a real page too: Debian's chromium, headless, software WebGL
@@ -72,7 +73,7 @@ def measure(n_clients: int, seconds: float, view: str | None = None, nice: int =
         chromium = page_probe.launch(pw)
         viewport = {"width": VIEWPORT[0], "height": VIEWPORT[1]}
         page = chromium.new_context(viewport=viewport).new_page()
-        page.goto(f"http://127.0.0.1:{app.port}")
+        page.goto(f"http://127.0.0.1:{app.port}/{query}")
         page_probe.install(page, IMAGE_NODE)
         if view == "camera":
             page.get_by_role("button", name=CAMERA_VIEW_LABEL).click()
@@ -101,7 +102,8 @@ def measure(n_clients: int, seconds: float, view: str | None = None, nice: int =
                   for c, mk in zip(clients, marks, strict=True)]
         who = " + ".join(([f"{n_clients} client(s)"] if n_clients else [])
                          + ([f"chromium {VIEWPORT[0]}x{VIEWPORT[1]} ({view} view"
-                             f"{f', nice {nice}' if nice else ''})"] if view else []))
+                             f"{f', nice {nice}' if nice else ''}{f', {query}' if query else ''})"]
+                            if view else []))
         line = (f"{who}: real-time factor {(s1 - s0) / (w1 - w0):.3f}, "
                 f"tick lateness p50 {np.percentile(lag, 50):.2f} ms, "
                 f"p99 {np.percentile(lag, 99):.2f} ms, max {lag.max():.2f} ms")
@@ -141,13 +143,16 @@ def main() -> None:
     ap.add_argument("--views", nargs="+", default=["orbit", "camera"],
                     choices=["orbit", "camera"], help="the page's views to measure")
     ap.add_argument("--nice", type=int, default=0, help="chromium's niceness (0: as is)")
+    ap.add_argument("--query", default="",
+                    help="the page's URL query, e.g. '?fixedDpr=0.5' (viser's pixel ratio)")
     args = ap.parse_args()
     VIEWPORT[:] = args.viewport
     for n in args.clients:
         measure(n, args.seconds)
     if args.browser:
         for view in args.views:
-            measure(args.browser_clients, args.seconds, view=view, nice=args.nice)
+            measure(args.browser_clients, args.seconds, view=view, nice=args.nice,
+                    query=args.query)
 
 
 if __name__ == "__main__":

@@ -20,7 +20,7 @@ from viser_client import free_port
 from hvfc_viewer.app.camera_view import Letterbox
 from hvfc_viewer.app.controls import start_ellipse
 from hvfc_viewer.app.page import IMAGE_NODE, App
-from hvfc_viewer.app.views import CAMERA_VIEW_LABEL, ORBIT_VIEW_LABEL
+from hvfc_viewer.app.views import CAMERA_VIEW_LABEL, LIGHT_PAGE_QUERY, ORBIT_VIEW_LABEL
 
 IN_CI = os.environ.get("CI", "").lower() == "true"
 ARTIFACTS = pathlib.Path(__file__).resolve().parent.parent / "artifacts"
@@ -313,6 +313,29 @@ def test_the_camera_image_the_page_shows_changes_often(session, mode):
         f"{mode} view: {rates['changes']:.1f} images shown a second (page drew "
         f"{rates['frames']:.1f} frames a second, real-time factor {rtf:.3f}, "
         f"load average {load:.2f})")
+
+
+def test_the_lighter_page_is_a_link_away_and_draws_at_its_pixel_ratio(session):
+    """The View folder's link opens the page at pixel ratio 0.6 (viser's fixedDpr; its own
+    adaptive ratio stops at 0.75), whose canvas has 0.6 drawing-buffer pixels per CSS pixel
+    and still shows the camera image."""
+    app, browser, _page, _view = session
+    context = browser.new_context(viewport=VIEWPORT)
+    try:
+        page = context.new_page()
+        page.goto(f"http://127.0.0.1:{app.port}")
+        link = page.get_by_role("link", name="lighter page")
+        link.wait_for(timeout=30000)
+        assert link.get_attribute("href") == LIGHT_PAGE_QUERY
+        link.click()
+        page.wait_for_url(f"**/{LIGHT_PAGE_QUERY}", timeout=30000)
+        page_probe.install(page, IMAGE_NODE)
+        page.wait_for_function("() => window.__hvfcProbe.changes > 2", timeout=60000)
+        ratio = page.evaluate("() => { const c = window.__viserMutable.canvas; "
+                              "return c.width / c.getBoundingClientRect().width; }")
+        assert ratio == pytest.approx(0.6, abs=0.01)
+    finally:
+        context.close()
 
 
 def test_the_page_is_usable_at_1280x720(session):

@@ -32,7 +32,7 @@ from .plots import Plots
 from .realtime import RealtimeRunner, serve_until_interrupted
 from .recorder import DEFAULT_ROOT as DEFAULT_RECORDS
 from .recorder import Recorder
-from .views import IMAGE_NODE, Views
+from .views import IMAGE_NODE, LIGHT_PAGE_QUERY, Views
 
 __all__ = ["IMAGE_NODE", "App", "serve"]
 
@@ -228,4 +228,6 @@ def serve(scenario_path=None, host: str = "127.0.0.1", port: int = 8080,
     scenario = load_scenario(name)
     app = App(scenario, host=host, port=port, scenario_name=str(name),
               records_root=records_root).start()
-    serve_until_interrupted(app, f"hvfc_viewer: http://{host}:{app.port}  (Ctrl-C to stop)")
+    url = f"http://{host}:{app.port}"
+    serve_until_interrupted(app, f"hvfc_viewer: {url}  (no GPU: {url}/{LIGHT_PAGE_QUERY}; "
+                            "Ctrl-C to stop)")

@@ -53,6 +53,12 @@ PING_ROUND_TRIPS = 2  # frames a page draws between two images (one lets each ov
 JPEG_QUALITY = 85
 DEPTH_SLACK = 0.02  # [m] the camera view's depth pushed back by this (module docstring)
 FAR_DEPTH = 100.0  # [m] the letterbox's depth: behind everything
+# The page at a lower pixel ratio (viser's `fixedDpr`; its own adaptive ratio stops at 0.75):
+# with software WebGL it draws ~26 frames/s instead of ~18 and shows ~12 camera images a
+# second instead of ~8.5 (benchmarks/bench_server.py --query, README).
+LIGHT_PAGE_QUERY = "?fixedDpr=0.6"
+LIGHT_PAGE_NOTE = (f"No GPU? The [lighter page]({LIGHT_PAGE_QUERY}) (pixel ratio 0.6) shows "
+                   "the camera image half as often again.")
 SNAP_BACK_PERIOD = 0.25  # [s] a camera view puts a moved camera back at most this often
 
 
@@ -92,6 +98,7 @@ class ClientView:
             self.pip_choice = client.gui.add_dropdown(
                 "camera image", PIP_CHOICES, initial_value=self.pip_size,
                 hint="The camera image in the 3D view: small, large or hidden.")
+            client.gui.add_markdown(LIGHT_PAGE_NOTE)
         self.panel = self._pip_panel()
         blank = np.zeros((self.H, self.W, 3), np.uint8)
         self.image = client.scene.add_image(
