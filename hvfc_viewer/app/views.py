@@ -59,6 +59,7 @@ FAR_DEPTH = 100.0  # [m] the letterbox's depth: behind everything
 LIGHT_PAGE_QUERY = "?fixedDpr=0.6"
 LIGHT_PAGE_NOTE = (f"No GPU? The [lighter page]({LIGHT_PAGE_QUERY}) (pixel ratio 0.6) shows "
                    "the camera image half as often again.")
+LIGHT_PAGE_ORDER = 1e6  # after every folder of the panel
 SNAP_BACK_PERIOD = 0.25  # [s] a camera view puts a moved camera back at most this often
 
 
@@ -98,7 +99,7 @@ class ClientView:
             self.pip_choice = client.gui.add_dropdown(
                 "camera image", PIP_CHOICES, initial_value=self.pip_size,
                 hint="The camera image in the 3D view: small, large or hidden.")
-            client.gui.add_markdown(LIGHT_PAGE_NOTE)
+        client.gui.add_markdown(LIGHT_PAGE_NOTE, order=LIGHT_PAGE_ORDER)  # the panel's end
         self.panel = self._pip_panel()
         blank = np.zeros((self.H, self.W, 3), np.uint8)
         self.image = client.scene.add_image(
