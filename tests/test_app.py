@@ -117,6 +117,32 @@ def test_click_on_the_surface_targets_its_projection(app, client_view):
     assert app.loop.ellipse is None
 
 
+def test_a_click_on_the_arm_in_front_of_the_surface_is_refused(app, client_view):
+    """A ray through the hand meets the surface behind it: the click lands on the robot,
+    not on the surface (the ray cast against the arm's collision geometry, posed at the
+    latest published q), and the target stays; the same surface point seen past the arm
+    is taken."""
+    client, _view = client_view
+    surf = app.scenario.scene.surface
+    R, n = surf.rotation, surf.normal
+    pub = wait_until(app.runner.latest, what="a published state")
+    hand = pub.body_pos[app.loop.plant.model.body("panda_hand").id]
+    point = np.array(surf.point) + R @ [0.10, 0.10, 0.0]  # on the top face
+    origin = point + 1.5 * (hand - point)  # beyond the hand: the ray passes through it
+    before = app.loop.p_d_fixed.copy()
+    n_refused, mark = len(app.refused), client.mark()
+    client.click_scene(origin, point - origin)
+    wait_until(lambda: len(app.refused) > n_refused, what="the refusal")
+    assert "lands on the robot" in app.refused[-1]
+    assert any("lands on the robot" in body for body in notifications(client, mark))
+    np.testing.assert_array_equal(app.loop.p_d_fixed, before)
+    clear = point + 0.8 * n + 0.3 * R[:, 0]  # from above, at a slant, past the arm
+    client.click_scene(clear, point - clear)
+    expected = app.loop.camera.project(point)[:2]
+    wait_until(lambda: np.linalg.norm(app.loop.p_d_fixed - expected) < 1e-6,
+               what="p_d at the point's projection")
+
+
 def test_clicks_off_image_and_surface_are_refused_to_that_client_only(app):
     with connected(app) as (a, view_a), connected(app) as (b, _view_b):
         before = app.loop.p_d_fixed.copy()

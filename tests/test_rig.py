@@ -327,3 +327,28 @@ def test_depth_render_matches_the_camera_models_geometry(plant, robot, scale):
         hit = cam.ray_plane_intersection(centre, np.array(surface.point), surface.normal)
         assert hit is not None
         assert abs(depth[i, j] - cam.depth(hit)) < 1e-4, (centre, depth[i, j], cam.depth(hit))
+
+
+def test_a_ray_meets_the_robot_where_pinocchio_puts_it(plant, robot):
+    """RobotRaycast at q0: a ray from the camera at the tool tip (Pinocchio's) meets the
+    marker sphere at |c - o| - r; one at the surface beside the tip, and one away from the
+    robot, miss it (the floor and the surface are not the robot); a bad ray is an error."""
+    import math
+
+    from hvfc_viewer.rig.raycast import RobotRaycast
+
+    rc = RobotRaycast(plant.model)
+    q = plant.data.qpos.copy()
+    c = robot.tool_position(q)
+    o = np.array(plant.scene.camera.position)
+    assert rc.distance(q, o, c - o) == pytest.approx(np.linalg.norm(c - o) - MARKER_RADIUS,
+                                                     abs=1e-9)
+    cam = plant.camera_model()
+    u, v = cam.pixel(c)
+    surface = plant.scene.surface
+    beside = cam.ray_plane_intersection(np.array([u + 80.0, v + 60.0]),
+                                        np.array(surface.point), surface.normal)
+    assert rc.distance(q, o, beside - o) == math.inf
+    assert rc.distance(q, o, o - c) == math.inf
+    with pytest.raises(ValueError, match="not a finite nonzero vector"):
+        rc.distance(q, o, [0.0, 0.0, 0.0])

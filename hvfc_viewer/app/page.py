@@ -22,6 +22,7 @@ import numpy as np
 import viser
 
 from ..rig.plant import Plant
+from ..rig.raycast import RobotRaycast
 from ..rig.scene import ConfigError
 from ..sim.loop import Loop
 from ..sim.scenario import Scenario, load_scenario
@@ -55,6 +56,7 @@ class App:
                  records_root: str | pathlib.Path = DEFAULT_RECORDS) -> None:
         self.scenario = scenario or load_scenario(DEFAULT_SCENARIO)
         plant = Plant(self.scenario.scene)
+        self._raycast = RobotRaycast(plant.model)  # does a 3D-view click land on the arm?
         # Vision reads the window around the last detection (as `hvfc run` does by default);
         # the full frames the pages show are rendered as often as they take them.
         self.loop = Loop(self.scenario, vision="render", plant=plant, log=False,
@@ -158,6 +160,12 @@ class App:
                                       event.ray_direction, self._latest_pose()[1])
             if hit is None:
                 self.refuse(f"click in the 3D view: {reason}", client)
+                return
+            q = self._latest_pose()[0]
+            if q is not None and self._raycast.distance(q, event.ray_origin, event.ray_direction) \
+                    < float(np.linalg.norm(hit - np.asarray(event.ray_origin, float))):
+                self.refuse("click in the 3D view: it lands on the robot, in front of the "
+                            "surface", client)
                 return
             p = self.loop.camera.project(hit)
             if not self.loop.camera.in_image(p):
