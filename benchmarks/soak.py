@@ -6,8 +6,14 @@
 Starts `hvfc serve` in a process of its own (on port P; a free one by default) and
 connects a headless websocket client (tests/viser_client.py) that keeps the camera image
 streaming to it, as a browser would. Every `period` seconds the client clicks a new target:
-the surface, in the 3D view, at the point whose camera pixel is the target (a click ray
-aimed down the camera's line of sight through that pixel, so the page sets p_d to it).
+the surface, in the 3D view, at the point whose camera pixel is the target, so the page
+sets p_d to it. A target 2-6 px from the tool is within a centimetre or two of it, and the
+page refuses a click that lands on the arm in front of the surface; so the client looks
+from where the arm does not hide the point, as a user would orbit: a ray coming down at
+20 deg, from the side away from the tool first, then turned about the surface's normal
+until the arm (posed at the last target's admitted posture, rig/raycast.py) is not in
+a 2 cm wide corridor in front of the point; a click the page still finds on the arm is
+made again along the next ray (the target is then counted once, by the click taken).
 Targets are a random walk, 2-6 px a step (STEP_PX), over pixels the target admission (the page's
 own check, rig/reach.py) accepts; a click the page refuses anyway is counted apart.
 
@@ -18,7 +24,9 @@ before the next click, and held when the last one before the next click still is
 server's resident memory is read from /proc: at the first click (the server up, the
 client connected, the first frame streamed) and at the end.
 
-The last line printed is a JSON object: targets, reached, held, refused, misses (the
+The last line printed is a JSON object: targets, reached, held, refused, refusals (what the
+page said to the first few), occluded_clicks (clicks the page refused as landing on the arm,
+made again from elsewhere), misses (the
 first few targets not reached, with their errors), rss_start_MB, rss_end_MB, rss_max_MB,
 rtf_min, rtf_mean, pixel_error_max (over the targets' last readings) and minutes.
 """
@@ -45,6 +53,8 @@ import numpy as np  # noqa: E402
 from viser_client import ViserTestClient, free_port  # noqa: E402
 
 from hvfc_viewer.rig.camera import PinholeCamera  # noqa: E402
+from hvfc_viewer.rig.plant import Plant  # noqa: E402
+from hvfc_viewer.rig.raycast import RobotRaycast  # noqa: E402
 from hvfc_viewer.rig.reach import TargetAdmission  # noqa: E402
 from hvfc_viewer.sim.scenario import load_scenario  # noqa: E402
 
@@ -62,6 +72,9 @@ UNLOGGED = ("GuiUpdateMessage", "SceneNodeUpdateMessage", "SetPositionMessage",
 PIXEL_ERROR = re.compile(r"\*\*pixel error\*\*\s+([0-9.]+) px \(p_d ([-0-9.]+), ([-0-9.]+)\)")
 SAME_TARGET_PX = 0.2  # [px] a reading's p_d is the clicked target (it is shown to 0.1 px)
 MISSES_KEPT = 10
+OCCLUDED = "lands on the robot"  # the page's word for a click on the arm
+OCCLUDED_TRIES = 4  # rays tried for one target (as a user orbits and clicks again)
+OCCLUDED_WAIT_S = 0.3  # [s] for the page to refuse a click
 RTF = re.compile(r"\*\*real-time factor\*\*\s+([0-9.]+)")
 SIM_TIME = re.compile(r"\*\*t\*\*\s+([0-9.]+) s")
 SETTLE_S = 2.0  # [s] of simulated time before the first click (the loop's first second)
@@ -95,6 +108,8 @@ class Targets:
         self.camera = PinholeCamera.from_config(scenario.scene.camera)
         self.surface = scenario.scene.surface
         self.admission = TargetAdmission(scenario.scene, self.camera)
+        with Plant(scenario.scene) as plant:  # the arm as the page draws it
+            self.raycast = RobotRaycast(plant.render_model)
         self.rng = np.random.default_rng(seed)
         self.q = np.radians(np.array(scenario.scene.q0_deg, float))
         start = scenario.target.pixel
@@ -113,13 +128,34 @@ class Targets:
                 return p
         raise RuntimeError(f"no admitted pixel within {STEP_PX[1]} px of {self.pixel}")
 
-    def click_ray(self, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """A 3D-view click ray that meets the surface's top face where pixel p sees it."""
+    def surface_point(self, p: np.ndarray) -> np.ndarray:
         x = self.camera.ray_plane_intersection(p, self.surface.point, self.surface.normal)
         if x is None:
             raise RuntimeError(f"the ray through {p} misses the surface's plane")
-        d = self.camera.ray(p)
-        return x - 0.2 * d, d
+        return x
+
+    def click_rays(self, p: np.ndarray, last: np.ndarray, q_last: np.ndarray):
+        """3D-view click rays that meet the surface's top face where pixel p sees it,
+        coming down at 20 deg from the side away from the last target's point (where the
+        tool is) and turned from it; first those whose 2 cm wide corridor the arm at
+        `q_last` (a guess of its posture) leaves clear."""
+        x, n = self.surface_point(p), np.asarray(self.surface.normal, float)
+        away = x - self.surface_point(last)
+        away -= (away @ n) * n
+        if np.linalg.norm(away) < 1e-9:
+            away = self.surface.rotation[:, 0]
+        away /= np.linalg.norm(away)
+        side = np.cross(n, away)
+        clear, hidden = [], []
+        for turn in np.radians([0, 20, -20, 40, -40, 60, -60, 90, -90, 120, -120, 180]):
+            h = math.cos(turn) * away + math.sin(turn) * side
+            origin = x + 0.3 * (math.cos(math.radians(20.0)) * h
+                                + math.sin(math.radians(20.0)) * n)
+            across = np.cross(n, h)
+            free = all(self.raycast.distance(q_last, origin + w * across, x - origin)
+                       > 0.3 + 1e-3 for w in (0.0, 0.01, -0.01))
+            (clear if free else hidden).append((origin, x - origin))
+        return clear + hidden
 
 
 def status(client: ViserTestClient) -> tuple[float, float, float, np.ndarray] | None:
@@ -157,17 +193,29 @@ def soak(minutes: float, port: int, period: float, scenario_name: str, seed: int
                     raise TimeoutError(f"the page's status line did not reach t = "
                                        f"{SETTLE_S} s within 60 s")
                 time.sleep(SAMPLE_S)
-            n_targets = n_reached = n_held = n_refused = 0
-            finals, rtfs, rss_samples, misses = [], [], [], []
+            n_targets = n_reached = n_held = n_refused = n_occluded = 0
+            finals, rtfs, rss_samples, misses, refusals = [], [], [], [], []
             rss_start = None
             t_end = time.monotonic() + 60.0 * minutes
             t_report = time.monotonic() + 60.0
             while time.monotonic() < t_end:
                 before = targets.pixel, targets.q
                 p = targets.next()
-                mark = client.mark()
-                client.click_scene(*targets.click_ray(p))
-                t_click = time.monotonic()
+                mark, hidden = client.mark(), False
+                t_click = time.monotonic()  # (the period counts from the first click)
+                for ray in targets.click_rays(p, before[0], before[1])[:OCCLUDED_TRIES]:
+                    client.click_scene(*ray)  # the arm hides the point: look from elsewhere
+                    try:
+                        note = client.wait_for("NotificationShowMessage", since=mark,
+                                               timeout=OCCLUDED_WAIT_S)
+                    except TimeoutError:
+                        break  # taken
+                    if OCCLUDED not in note["props"]["body"]:
+                        break  # refused for another reason: counted below
+                    n_occluded += 1
+                    mark = client.mark()
+                else:  # every ray tried lands on the arm: the target stays refused
+                    hidden = True
                 if rss_start is None:
                     rss_start = rss_mb(server.pid)
                 errors = []  # the readings for this target
@@ -178,8 +226,12 @@ def soak(minutes: float, port: int, period: float, scenario_name: str, seed: int
                         rtfs.append(s[1])
                         if np.linalg.norm(s[3] - p) < SAME_TARGET_PX:
                             errors.append(s[0])
-                if client.messages("NotificationShowMessage", since=mark):
+                told = client.messages("NotificationShowMessage", since=mark)
+                if told or hidden:
                     n_refused += 1
+                    if len(refusals) < MISSES_KEPT:
+                        refusals.append(told[0]["props"]["body"] if told else
+                                        f"every ray tried {OCCLUDED}")
                     targets.pixel, targets.q = before  # p_d stayed where it was
                     continue
                 n_targets += 1
@@ -219,6 +271,7 @@ def soak(minutes: float, port: int, period: float, scenario_name: str, seed: int
         log.close()
     return {
         "targets": n_targets, "reached": n_reached, "held": n_held, "refused": n_refused,
+        "refusals": refusals, "occluded_clicks": n_occluded,
         "misses": misses,
         "rss_start_MB": round(rss_start, 1), "rss_end_MB": round(rss_end, 1),
         "rss_max_MB": round(max(rss_samples + [rss_start, rss_end]), 1),

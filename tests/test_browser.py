@@ -245,7 +245,8 @@ def test_a_click_on_the_surface_in_3d_moves_the_tip_to_its_projection(session):
     settle(app)
     cam, surf = app.loop.camera, app.scenario.scene.surface
     p0 = app.runner.latest().snapshot.p_true
-    point = cam.ray_plane_intersection(p0 + [25.0, -12.0], np.array(surf.point), surf.normal)
+    # beside the tip where the viewer sees the surface (up and to the right, the hand hides it)
+    point = cam.ray_plane_intersection(p0 + [-30.0, 18.0], np.array(surf.point), surf.normal)
     target = cam.project(point)[:2]  # the clicked point's projection
     x, y = page.evaluate(WORLD_TO_SCREEN_JS, [float(c) for c in point])
     page.mouse.click(x, y)

@@ -329,26 +329,41 @@ def test_depth_render_matches_the_camera_models_geometry(plant, robot, scale):
         assert abs(depth[i, j] - cam.depth(hit)) < 1e-4, (centre, depth[i, j], cam.depth(hit))
 
 
-def test_a_ray_meets_the_robot_where_pinocchio_puts_it(plant, robot):
-    """RobotRaycast at q0: a ray from the camera at the tool tip (Pinocchio's) meets the
-    marker sphere at |c - o| - r; one at the surface beside the tip, and one away from the
-    robot, miss it (the floor and the surface are not the robot); a bad ray is an error."""
-    import math
-
+def test_a_ray_meets_the_robot_where_the_camera_sees_it(plant):
+    """RobotRaycast against MuJoCo's renderer, at q0: through pixels where the segmentation
+    render shows the arm's visual meshes, the camera's ray meets the robot at the depth
+    render's distance; through pixels showing the surface or the marker ball (not the
+    robot, for a click), nothing of the robot is in front of what the camera sees there;
+    a bad ray is an error."""
     from hvfc_viewer.rig.raycast import RobotRaycast
 
-    rc = RobotRaycast(plant.model)
+    rc = RobotRaycast(plant.render_model)
     q = plant.data.qpos.copy()
-    c = robot.tool_position(q)
-    o = np.array(plant.scene.camera.position)
-    assert rc.distance(q, o, c - o) == pytest.approx(np.linalg.norm(c - o) - MARKER_RADIUS,
-                                                     abs=1e-9)
     cam = plant.camera_model()
-    u, v = cam.pixel(c)
-    surface = plant.scene.surface
-    beside = cam.ray_plane_intersection(np.array([u + 80.0, v + 60.0]),
-                                        np.array(surface.point), surface.normal)
-    assert rc.distance(q, o, beside - o) == math.inf
-    assert rc.distance(q, o, o - c) == math.inf
+    m = plant.render_model
+    seg = plant._render("segmentation")
+    depth = plant.render_depth()
+    geom = seg[..., 0]
+    is_geom = seg[..., 1] == mujoco.mjtObj.mjOBJ_GEOM
+    arm = is_geom & np.isin(geom, np.flatnonzero(m.geom_group == 2))
+    rest = is_geom & np.isin(geom, [m.geom("surface").id, m.geom("marker").id])
+    rng = np.random.default_rng(0)
+    checked = {"arm": 0, "rest": 0}
+    for name, mask in (("arm", arm), ("rest", rest)):
+        vs, us = np.nonzero(mask)
+        for k in rng.choice(len(us), size=20, replace=False):
+            u, v = float(us[k]), float(vs[k])
+            d = cam.ray(np.array([u, v]))
+            # interior pixels only: a ray at a silhouette's edge may graze either side
+            if not mask[int(v) - 1:int(v) + 2, int(u) - 1:int(u) + 2].all():
+                continue
+            s = rc.distance(q, cam.position, d)
+            seen = depth[int(v), int(u)] / (d @ cam.cRb[2])  # [m] along the ray
+            if name == "arm":
+                assert s == pytest.approx(seen, abs=2e-3)
+            else:
+                assert s > seen + 1e-3, (u, v, s, seen)
+            checked[name] += 1
+    assert checked["arm"] >= 10 and checked["rest"] >= 10, checked
     with pytest.raises(ValueError, match="not a finite nonzero vector"):
-        rc.distance(q, o, [0.0, 0.0, 0.0])
+        rc.distance(q, cam.position, [0.0, 0.0, 0.0])

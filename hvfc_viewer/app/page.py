@@ -56,7 +56,7 @@ class App:
                  records_root: str | pathlib.Path = DEFAULT_RECORDS) -> None:
         self.scenario = scenario or load_scenario(DEFAULT_SCENARIO)
         plant = Plant(self.scenario.scene)
-        self._raycast = RobotRaycast(plant.model)  # does a 3D-view click land on the arm?
+        self._raycast = RobotRaycast(plant.render_model)  # does a 3D-view click land on the arm?
         # Vision reads the window around the last detection (as `hvfc run` does by default);
         # the full frames the pages show are rendered as often as they take them.
         self.loop = Loop(self.scenario, vision="render", plant=plant, log=False,

@@ -1,9 +1,11 @@
 """Where a ray first meets the robot: the page's test of whether a click in its 3D view
 lands on the arm (in front of the surface) rather than on the surface.
 
-The ray is cast against the robot's collision geometry (MuJoCo's `mj_ray`, geom groups of
-the arm and the marker; not the floor's and the surface's) posed at given joint positions,
-on an MjData of its own, so that any thread may ask while the loop owns the plant's.
+The ray is cast (MuJoCo's `mj_ray`) against the arm as it is drawn: the visual meshes of a
+`Plant`'s render model (its collision geometry when it has none), posed at given joint
+positions, on an MjData of its own, so that any thread may ask while the loop owns the
+plant's. Not against the floor, the surface or the marker ball: a click on the tool's
+marker means the surface under it.
 """
 
 from __future__ import annotations
@@ -14,18 +16,19 @@ import threading
 import mujoco
 import numpy as np
 
-from .world import GROUP_COLLISION, GROUP_MARKER
+from .world import GROUP_COLLISION, GROUP_VISUAL
 
 
 class RobotRaycast:
-    """Distances along rays to the robot of `model` (a `Plant`'s physics model)."""
+    """Distances along rays to the robot of `model` (a `Plant`'s `render_model`)."""
 
     def __init__(self, model: mujoco.MjModel) -> None:
         self.model = model
         self._data = mujoco.MjData(model)
         self._lock = threading.Lock()
         self._groups = np.zeros(mujoco.mjNGROUP, np.uint8)
-        self._groups[[GROUP_MARKER, GROUP_COLLISION]] = 1
+        visual = bool(np.any(model.geom_group == GROUP_VISUAL))
+        self._groups[GROUP_VISUAL if visual else GROUP_COLLISION] = 1
         self._geom = np.zeros(1, np.int32)
 
     def distance(self, q: np.ndarray, origin, direction) -> float:
