@@ -301,8 +301,10 @@ def test_the_camera_image_the_page_shows_changes_often(session, mode):
         wait_until(lambda: view.mode == "camera", 10, "the camera view")
     time.sleep(3.0)
     r0, s0, w0 = page_probe.read(page), app.runner.latest().snapshot.t, time.perf_counter()
+    n0 = view.images_sent
     time.sleep(8.0)
     r1, s1, w1 = page_probe.read(page), app.runner.latest().snapshot.t, time.perf_counter()
+    sent = (view.images_sent - n0) / (w1 - w0)
     rates = page_probe.rates(r0, r1)
     load = page_probe.load_average()
     rtf = (s1 - s0) / (w1 - w0)
@@ -311,9 +313,9 @@ def test_the_camera_image_the_page_shows_changes_often(session, mode):
         wait_until(lambda: view.mode == "orbit", 10, "the 3D view")
     app.runner.submit(lambda loop: setattr(loop, "ellipse", None))
     assert rates["changes"] >= SHOWN_PER_SECOND_FLOOR, (
-        f"{mode} view: {rates['changes']:.1f} images shown a second (page drew "
-        f"{rates['frames']:.1f} frames a second, real-time factor {rtf:.3f}, "
-        f"load average {load:.2f})")
+        f"{mode} view: {rates['changes']:.1f} images shown a second (sent {sent:.1f}; page "
+        f"drew {rates['frames']:.1f} frames a second, real-time factor {rtf:.3f}, "
+        f"load average {load:.2f}; the view's stream: {view.stream_error or 'running'})")
 
 
 def test_the_lighter_page_is_a_link_away_and_draws_at_its_pixel_ratio(session):

@@ -10,7 +10,10 @@ picture freezes (measured: one shown a second or less, whatever the send rate). 
 browser gets the newest camera frame only once it could show the previous one: after
 sending a frame, its stream thread makes PING_ROUND_TRIPS round trips through the page's
 message queue (a localStorage read, which the page answers in the frame that takes it in),
-and only then sends the next. A page then shows about one new image every two frames.
+and only then sends the next, no sooner than MIN_IMAGE_PERIOD after it (a page that
+draws fast may still be decoding). A page then shows about one new image every two frames.
+A frame that cannot go out (an error while sending) is recorded in `stream_error`, and the
+stream goes on while the browser is connected.
 
 Depth: in a camera view the frame goes out with its depth image (rendered at half the
 resolution), and the page composites the 3D overlays against it, so that the arm hides an
@@ -50,6 +53,7 @@ ORBIT_VIEW_LABEL = "3D view"
 PING_KEY = "hvfc_viewer.ping"
 PING_TIMEOUT = 2.0  # [s] a browser that does not answer gets the next frame anyway
 PING_ROUND_TRIPS = 2  # frames a page draws between two images (one lets each overtake)
+MIN_IMAGE_PERIOD = 1.0 / 15.0  # [s] and at least this long (a fast page, a slow decode)
 JPEG_QUALITY = 85
 DEPTH_SLACK = 0.02  # [m] the camera view's depth pushed back by this (module docstring)
 FAR_DEPTH = 100.0  # [m] the letterbox's depth: behind everything
@@ -88,6 +92,7 @@ class ClientView:
         self.saved: ViewerPose | None = None  # the orbit pose to return to
         self.letterbox = Letterbox.fit(self.W, self.H, self._aspect())
         self.images_sent = 0
+        self.stream_error: str | None = None  # the last frame that could not go out, why
         self._hidden: list[viser.SceneNodeHandle] = []
         self._snapped = 0.0  # [s] monotonic time the camera view last put the camera back
         with client.gui.add_folder("View", order=gui_order):
@@ -269,6 +274,7 @@ class ClientView:
                 frame, depth, sent = self._frame, self._depth, self._frame_seq
             if not self._connected():  # gone (its disconnect callback may still be coming)
                 return
+            t_sent = time.monotonic()
             try:
                 if not self._show(frame, depth):
                     continue
@@ -277,8 +283,15 @@ class ClientView:
                     self.client.local_storage.get_item(PING_KEY, timeout=PING_TIMEOUT)
             except TimeoutError:
                 continue
-            except Exception:  # the browser left: its view ends with it
-                return
+            except Exception as exc:  # noqa: BLE001
+                self.stream_error = f"{type(exc).__name__}: {exc}"
+                if not self._connected():  # the browser left: its view ends with it
+                    return
+                time.sleep(PING_TIMEOUT)  # a frame that could not go out: the next one may
+                continue
+            rest = MIN_IMAGE_PERIOD - (time.monotonic() - t_sent)
+            if rest > 0.0:  # a page that draws fast still gets the time to decode it
+                time.sleep(rest)
 
     def _show(self, frame: np.ndarray, depth: np.ndarray | None = None) -> bool:
         """Send `frame` the way this browser shows it now; False if it shows none."""
