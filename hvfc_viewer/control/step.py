@@ -115,13 +115,12 @@ def controller_step(J, M, C, dJ, g, x, Jw, axis, q, dq, p, seen, F_e, tau_e, p_d
     desired_force(F_e, zeta, f_ref, fparams[F_DIR:F_DIR + 3], fparams[F_BLEND], F_d)
     gains_w = gains.copy()
     k_s = w
-    if law_id == LAW_EXTENDED:  # press, then slide (extended.py)
+    if law_id == LAW_EXTENDED:  # press, then slide; the force loop at grazing views
         k_s *= touch_down_scale(xparams, fstate[S_CONTACT], f_ref, f_d,
                                 fstate[S_PRESS:S_PRESS + 1])
+        gains_w[G_KF] *= grazing_scale(xparams, fstate[S_CONTACT], F_e, zeta)
     for r in range(3):
         gains_w[G_KS + r] *= k_s
-    if law_id == LAW_EXTENDED:  # the force loop as fast at grazing views (extended.py)
-        gains_w[G_KF] *= grazing_scale(xparams, fstate[S_CONTACT], F_e, zeta)
     law(J, M, C, dJ, g, x, q, dq, p, F_e, tau_e, p_d, F_d, q_d, gains_w, cam,
         law_id != LAW_PVFC, zeta, out)
     if law_id == LAW_EXTENDED:  # HVFC plus its terms (extended.py), faded with the vision
