@@ -134,7 +134,8 @@ def test_a_click_on_the_arm_in_front_of_the_surface_is_refused(app, client_view)
     client.click_scene(origin, point - origin)
     wait_until(lambda: len(app.refused) > n_refused, what="the refusal")
     assert "lands on the robot" in app.refused[-1]
-    assert any("lands on the robot" in body for body in notifications(client, mark))
+    client.wait_for(lambda m: m["type"] == "NotificationShowMessage"
+                    and "lands on the robot" in m["props"]["body"], since=mark, timeout=10)
     np.testing.assert_array_equal(app.loop.p_d_fixed, before)
     clear = point + 0.8 * n + 0.3 * R[:, 0]  # from above, at a slant, past the arm
     client.click_scene(clear, point - clear)
