@@ -221,9 +221,10 @@ def test_camera_view_and_3d_view_switch_per_client(app):
     wide = dict(image_width=1280, image_height=800, position=(1.0, -2.0, 1.5),
                 look_at=(0.2, 0.1, 0.4), up_direction=(0.0, 0.0, 1.0),
                 wxyz=(1.0, 0.0, 0.0, 0.0))
-    # the tip pressing, past its approach along the line of sight (along the depth: 3 cm/s)
+    # the tip at rest on its target (it barely moves between a frame and the reading below)
     wait_until(lambda: (p := app.runner.latest()) is not None and p.snapshot.in_contact
-               and p.snapshot.t > 1.5, what="the tip in contact")
+               and np.linalg.norm(p.snapshot.p_true - p.snapshot.p_d) < 1.0, 30,
+               what="the tip at rest on its target")
     with connected(app, camera=wide) as (a, view_a), connected(app) as (b, view_b):
         marks = a.mark(), b.mark()
         a.click_button(CAMERA_VIEW_LABEL)
