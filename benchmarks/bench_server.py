@@ -14,7 +14,9 @@ second, i.e. frames that show a camera image other than the one shown before. Wh
 browser is measured the target follows the ellipse, so the image changes all the time.
 The machine's load average is printed beside the figures: other work on the same cores
 changes them. `--nice N` runs chromium's threads at niceness N, so that the simulation,
-at the default priority, comes first on the shared cores.
+at the default priority, comes first on the shared cores. Without a GPU the page at the
+plain URL reloads itself at the lighter page's pixel ratio (app/software_gl.py); the line
+says which URL was measured, and `--query '?fixedDpr=1'` measures every pixel.
 """
 
 from __future__ import annotations
@@ -73,7 +75,8 @@ def measure(n_clients: int, seconds: float, view: str | None = None, nice: int =
         chromium = page_probe.launch(pw)
         viewport = {"width": VIEWPORT[0], "height": VIEWPORT[1]}
         page = chromium.new_context(viewport=viewport).new_page()
-        page.goto(f"http://127.0.0.1:{app.port}/{query}")
+        page_probe.open_page(page, f"http://127.0.0.1:{app.port}/{query}")
+        query = page.url.split("/")[-1]  # without a GPU the plain URL reloads itself
         page_probe.install(page, IMAGE_NODE)
         if view == "camera":
             page.get_by_role("button", name=CAMERA_VIEW_LABEL).click()

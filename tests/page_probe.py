@@ -9,13 +9,15 @@ that the user sees changes.
   (the panel's texture, the background image) the texture's uuid at the end of a WebGL
   frame; for a DOM <img> its decoded `src` at a browser frame.
 `read(page)` returns those counts and the elapsed time; `rates(a, b)` turns two readings
-into per-second figures.
+into per-second figures. `open_page(page, url)` loads a page and waits until it has chosen
+its pixel ratio (without a GPU it reloads itself at a lower one: app/software_gl.py).
 """
 
 from __future__ import annotations
 
 import os
 import shutil
+import time
 
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
 FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
@@ -76,6 +78,32 @@ def launch(pw, **kwargs):
 def install(page, image_node: str, timeout_ms: float = 30000) -> None:
     """Wait for the viser scene in `page`, then install the probe."""
     page.wait_for_function(f"() => ({PROBE_JS})({image_node!r})", timeout=timeout_ms)
+
+
+GL_STATE_JS = "() => window.__hvfcGl || null"
+
+
+def open_page(page, url: str, timeout_s: float = 60.0) -> dict:
+    """Load `url` and wait until the page has settled on its pixel ratio: the server's
+    script has looked at its WebGL renderer and, on a software one with no `fixedDpr` in
+    the URL, reloaded it at the lighter page's. Returns what the script found
+    ({renderer, software, switching})."""
+    from playwright.sync_api import Error as PlaywrightError
+
+    page.goto(url)
+    deadline = time.monotonic() + timeout_s
+    while True:
+        try:
+            state = page.evaluate(GL_STATE_JS)
+        except PlaywrightError:  # the page is navigating: its context is gone
+            state = None
+        if state is not None and not state["switching"]:
+            page.wait_for_load_state()
+            return state
+        if time.monotonic() > deadline:
+            raise TimeoutError(f"{url}: the page did not settle on its pixel ratio "
+                               f"in {timeout_s:.0f} s (last seen: {state})")
+        time.sleep(0.1)
 
 
 def read(page) -> dict:

@@ -20,16 +20,18 @@ from viser_client import free_port
 from hvfc_viewer.app.camera_view import Letterbox
 from hvfc_viewer.app.controls import start_ellipse
 from hvfc_viewer.app.page import IMAGE_NODE, App
-from hvfc_viewer.app.views import CAMERA_VIEW_LABEL, LIGHT_PAGE_QUERY, ORBIT_VIEW_LABEL
+from hvfc_viewer.app.software_gl import FULL_PAGE_QUERY, LIGHT_PAGE_QUERY, LIGHT_PIXEL_RATIO
+from hvfc_viewer.app.views import CAMERA_VIEW_LABEL, ORBIT_VIEW_LABEL
 
 IN_CI = os.environ.get("CI", "").lower() == "true"
 ARTIFACTS = pathlib.Path(__file__).resolve().parent.parent / "artifacts"
 VIEWPORT = {"width": 1280, "height": 800}
 # Camera images shown a second, measured in the page: a floor this machine meets. The
 # product goal is 10 a second; measured here (benchmarks/bench_server.py --browser,
-# README) a page shows 7-7.5 a second in the 3D view and 8-11 in the camera view when the
-# machine is otherwise idle, 4.5-6.5 when other work shares its two cores.
-SHOWN_PER_SECOND_FLOOR = 2.0
+# README), the page without a GPU, at the pixel ratio it switches itself to, shows 10-11.7 a
+# second in the 3D view and 9-10.3 in the camera view (this test: 9.9-11.1), and at the full
+# ratio 5.6-9 (4.5-6.5 when other work shares the two cores).
+SHOWN_PER_SECOND_FLOOR = 4.0
 
 pytestmark = [pytest.mark.slow, pytest.mark.filterwarnings(
     "ignore:Queued a .* on a closed connection:UserWarning")]
@@ -101,9 +103,9 @@ def session():
             context = browser.new_context(viewport=VIEWPORT)
             try:
                 page = context.new_page()
-                page.goto(f"http://127.0.0.1:{app.port}")
+                page_probe.open_page(page, f"http://127.0.0.1:{app.port}")
                 page_probe.install(page, IMAGE_NODE)
-                view = wait_until(lambda: next(iter(app.views.all()), None), 30, "the page")
+                view = only_view(app)
                 page.wait_for_function("() => window.__hvfcProbe.changes > 0", timeout=60000)
                 yield app, browser, page, view
             finally:
@@ -111,6 +113,13 @@ def session():
                 browser.close()
     finally:
         app.stop()
+
+
+def only_view(app):
+    """The one browser's view, once the page's reload (no GPU: app/software_gl.py) has
+    left only its last connection."""
+    views = app.views.all
+    return wait_until(lambda: views()[0] if len(views()) == 1 else None, 30, "one page")
 
 
 def tip_error(app, pixel) -> float:
@@ -312,31 +321,47 @@ def test_the_camera_image_the_page_shows_changes_often(session, mode):
         page.get_by_role("button", name=ORBIT_VIEW_LABEL).click()
         wait_until(lambda: view.mode == "orbit", 10, "the 3D view")
     app.runner.submit(lambda loop: setattr(loop, "ellipse", None))
-    assert rates["changes"] >= SHOWN_PER_SECOND_FLOOR, (
-        f"{mode} view: {rates['changes']:.1f} images shown a second (sent {sent:.1f}; page "
-        f"drew {rates['frames']:.1f} frames a second, real-time factor {rtf:.3f}, "
-        f"load average {load:.2f}; the view's stream: {view.stream_error or 'running'})")
+    figures = (f"{mode} view ({page.url.split('/')[-1] or 'plain URL'}): "
+               f"{rates['changes']:.1f} images shown a second (sent {sent:.1f}; page "
+               f"drew {rates['frames']:.1f} frames a second, real-time factor {rtf:.3f}, "
+               f"load average {load:.2f}; the view's stream: {view.stream_error or 'running'})")
+    print(figures)  # (pytest -s or -rP shows it)
+    assert rates["changes"] >= SHOWN_PER_SECOND_FLOOR, figures
 
 
-def test_the_lighter_page_is_a_link_away_and_draws_at_its_pixel_ratio(session):
-    """The View folder's link opens the page at pixel ratio 0.6 (viser's fixedDpr; its own
-    adaptive ratio stops at 0.75), whose canvas has 0.6 drawing-buffer pixels per CSS pixel
-    and still shows the camera image."""
-    app, browser, _page, _view = session
+CANVAS_RATIO_JS = """() => { const c = window.__viserMutable.canvas;
+  return c.width / c.getBoundingClientRect().width; }"""
+
+
+def test_a_page_without_a_gpu_switches_itself_to_the_lighter_page(session):
+    """Chromium here draws with software WebGL (SwiftShader): the plain URL reloads itself at
+    pixel ratio 0.5 (viser's fixedDpr; its own adaptive ratio stops at 0.75), whose canvas
+    has 0.5 drawing-buffer pixels per CSS pixel and shows the camera image. A URL that names
+    a ratio keeps it (`?fixedDpr=1`, every pixel), and the panel's link leads to the lighter
+    page from there."""
+    app, browser, page, _view = session  # the session's page was opened at the plain URL
+    state = page.evaluate(page_probe.GL_STATE_JS)
+    assert state["software"] and not state["switching"], state
+    assert "SwiftShader" in state["renderer"]
+    assert page.url.endswith("/" + LIGHT_PAGE_QUERY)
+    assert page.evaluate(CANVAS_RATIO_JS) == pytest.approx(LIGHT_PIXEL_RATIO, abs=0.01)
     context = browser.new_context(viewport=VIEWPORT)
     try:
-        page = context.new_page()
-        page.goto(f"http://127.0.0.1:{app.port}")
-        link = page.get_by_role("link", name="lighter page")
+        full = context.new_page()
+        state = page_probe.open_page(full, f"http://127.0.0.1:{app.port}/{FULL_PAGE_QUERY}")
+        assert state["software"] and not state["switching"], state
+        assert full.url.endswith("/" + FULL_PAGE_QUERY)
+        page_probe.install(full, IMAGE_NODE)
+        full.wait_for_function("() => window.__hvfcProbe.changes > 2", timeout=60000)
+        assert full.evaluate(CANVAS_RATIO_JS) == pytest.approx(1.0, abs=0.01)
+        link = full.get_by_role("link", name="lighter page")
         link.wait_for(timeout=30000)
         assert link.get_attribute("href") == LIGHT_PAGE_QUERY
         link.click()
-        page.wait_for_url(f"**/{LIGHT_PAGE_QUERY}", timeout=30000)
-        page_probe.install(page, IMAGE_NODE)
-        page.wait_for_function("() => window.__hvfcProbe.changes > 2", timeout=60000)
-        ratio = page.evaluate("() => { const c = window.__viserMutable.canvas; "
-                              "return c.width / c.getBoundingClientRect().width; }")
-        assert ratio == pytest.approx(0.6, abs=0.01)
+        full.wait_for_url(f"**/{LIGHT_PAGE_QUERY}", timeout=30000)
+        page_probe.install(full, IMAGE_NODE)
+        full.wait_for_function("() => window.__hvfcProbe.changes > 2", timeout=60000)
+        assert full.evaluate(CANVAS_RATIO_JS) == pytest.approx(LIGHT_PIXEL_RATIO, abs=0.01)
     finally:
         context.close()
 
@@ -347,7 +372,7 @@ def test_the_page_is_usable_at_1280x720(session):
     context = browser.new_context(viewport={"width": 1280, "height": 720})
     try:
         page = context.new_page()
-        page.goto(f"http://127.0.0.1:{app.port}")
+        page_probe.open_page(page, f"http://127.0.0.1:{app.port}")
         page_probe.install(page, IMAGE_NODE)
         page.wait_for_function("() => window.__hvfcProbe.changes > 0", timeout=60000)
         page.get_by_text("real-time factor").first.wait_for(timeout=30000)

@@ -33,7 +33,8 @@ from .plots import Plots
 from .realtime import RealtimeRunner, serve_until_interrupted
 from .recorder import DEFAULT_ROOT as DEFAULT_RECORDS
 from .recorder import Recorder
-from .views import IMAGE_NODE, LIGHT_PAGE_QUERY, Views
+from .software_gl import LIGHT_PAGE_QUERY
+from .views import IMAGE_NODE, Views
 
 __all__ = ["IMAGE_NODE", "App", "serve"]
 
@@ -237,5 +238,5 @@ def serve(scenario_path=None, host: str = "127.0.0.1", port: int = 8080,
     app = App(scenario, host=host, port=port, scenario_name=str(name),
               records_root=records_root).start()
     url = f"http://{host}:{app.port}"
-    serve_until_interrupted(app, f"hvfc_viewer: {url}  (no GPU: {url}/{LIGHT_PAGE_QUERY}; "
-                            "Ctrl-C to stop)")
+    serve_until_interrupted(app, f"hvfc_viewer: {url}  (without a GPU the page switches "
+                            f"itself to {url}/{LIGHT_PAGE_QUERY}; Ctrl-C to stop)")

@@ -36,6 +36,7 @@ import viser.transforms as vtf
 
 from ..rig.camera import PinholeCamera
 from .camera_view import Letterbox, ViewerPose, camera_pose, pip_panel, pose_matches
+from .software_gl import LIGHT_PAGE_NOTE, lighten_if_software
 
 # A browser can leave while its stream thread is sending to it; viser drops what is sent
 # then and warns once per connection. Expected here: not worth a warning.
@@ -57,13 +58,7 @@ MIN_IMAGE_PERIOD = 1.0 / 15.0  # [s] and at least this long (a fast page, a slow
 JPEG_QUALITY = 85
 DEPTH_SLACK = 0.02  # [m] the camera view's depth pushed back by this (module docstring)
 FAR_DEPTH = 100.0  # [m] the letterbox's depth: behind everything
-# The page at a lower pixel ratio (viser's `fixedDpr`; its own adaptive ratio stops at 0.75):
-# with software WebGL it draws ~26 frames/s instead of ~18 and shows ~12 camera images a
-# second instead of ~8.5 (benchmarks/bench_server.py --query, README).
-LIGHT_PAGE_QUERY = "?fixedDpr=0.6"
-LIGHT_PAGE_NOTE = (f"No GPU? The [lighter page]({LIGHT_PAGE_QUERY}) (pixel ratio 0.6) shows "
-                   "the camera image half as often again.")
-LIGHT_PAGE_ORDER = 1e6  # after every folder of the panel
+LIGHT_PAGE_ORDER = 1e6  # the lighter page's note: after every folder of the panel
 SNAP_BACK_PERIOD = 0.25  # [s] a camera view puts a moved camera back at most this often
 
 
@@ -105,6 +100,7 @@ class ClientView:
                 "camera image", PIP_CHOICES, initial_value=self.pip_size,
                 hint="The camera image in the 3D view: small, large or hidden.")
         client.gui.add_markdown(LIGHT_PAGE_NOTE, order=LIGHT_PAGE_ORDER)  # the panel's end
+        lighten_if_software(client)  # no GPU: the page reloads at a lower pixel ratio
         self.panel = self._pip_panel()
         blank = np.zeros((self.H, self.W, 3), np.uint8)
         self.image = client.scene.add_image(
