@@ -29,7 +29,7 @@ VIEWPORT = {"width": 1280, "height": 800}
 # Camera images shown a second, measured in the page: a floor this machine meets. The
 # product goal is 10 a second; measured here (benchmarks/bench_server.py --browser,
 # README), the page without a GPU, at the pixel ratio it switches itself to, shows 10-11.7 a
-# second in the 3D view and 9-10.3 in the camera view (this test: 9.9-11.1), and at the full
+# second in the 3D view and 9-10.1 in the camera view (this test: 9.9-11.1), and at the full
 # ratio 5.6-9 (4.5-6.5 when other work shares the two cores).
 SHOWN_PER_SECOND_FLOOR = 4.0
 

@@ -4,7 +4,7 @@ Chromium's software WebGL (SwiftShader), Mesa's llvmpipe and the like draw a 128
 in 26-37 ms on a 2-core machine (with the simulation beside it, 11-19 frames a second), and a
 page shows about one camera image per two frames it draws. At pixel ratio 0.5 (viser's
 `?fixedDpr=0.5`; viser's own adaptive ratio stops at 0.75) the same page draws 22-26 frames
-a second and shows 9-12 camera images a second, where at 1 it showed 5.6-9
+a second and shows 9-11.7 camera images a second, where at 1 it showed 5.6-9
 (`benchmarks/bench_server.py --browser`, README).
 
 viser reads the pixel ratio from the page's URL when the page starts, and the server cannot
