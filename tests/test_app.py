@@ -13,16 +13,12 @@ import viser.transforms as vtf
 from conftest import wait_until
 from viser_client import ViserTestClient, free_port, matching
 
+from hvfc_viewer.app.camera_picture import ACK_LABEL, CLICK_LABEL, PICTURE_LABEL
 from hvfc_viewer.app.camera_view import Letterbox
 from hvfc_viewer.app.page import IMAGE_NODE, App
-from hvfc_viewer.app.views import (
-    CAMERA_VIEW_LABEL,
-    DEPTH_SLACK,
-    FAR_DEPTH,
-    ORBIT_VIEW_LABEL,
-    PIP_SIZES,
-)
-from hvfc_viewer.rig.robot import JOINT_SPEED_LIMITS, MARKER_RADIUS
+from hvfc_viewer.app.picture_overlays import ZETA_RGB
+from hvfc_viewer.app.views import CAMERA_VIEW_LABEL, ORBIT_VIEW_LABEL, PIP_SIZES
+from hvfc_viewer.rig.robot import JOINT_SPEED_LIMITS
 
 # a browser that leaves while its stream sends: viser drops the message and warns
 pytestmark = pytest.mark.filterwarnings("ignore:Queued a .* on a closed connection:UserWarning")
@@ -217,6 +213,19 @@ def last_camera(client, since):
     return out
 
 
+def pictures(client, since):
+    """The camera view's pictures sent to `client` (decoded, RGB), oldest first."""
+    uuid = client.gui_id(PICTURE_LABEL)
+    return [cv2.cvtColor(cv2.imdecode(np.frombuffer(m["updates"]["_data"], np.uint8),
+                                      cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB)
+            for m in client.messages("GuiUpdateMessage", since=since)
+            if m["uuid"] == uuid and "_data" in m["updates"]]
+
+
+def scripts(client, since):
+    return [m["source"] for m in client.messages("RunJavascriptMessage", since=since)]
+
+
 def test_camera_view_and_3d_view_switch_per_client(app):
     wide = dict(image_width=1280, image_height=800, position=(1.0, -2.0, 1.5),
                 look_at=(0.2, 0.1, 0.4), up_direction=(0.0, 0.0, 1.0),
@@ -228,8 +237,9 @@ def test_camera_view_and_3d_view_switch_per_client(app):
     with connected(app, camera=wide) as (a, view_a), connected(app) as (b, view_b):
         marks = a.mark(), b.mark()
         a.click_button(CAMERA_VIEW_LABEL)
-        wait_until(lambda: view_a.mode == "camera" and a.messages(
-            "BackgroundImageMessage", since=marks[0]), what="a's camera view")
+        wait_until(lambda: view_a.mode == "camera" and pictures(a, marks[0]),
+                   what="a's camera view")
+        assert any(".enter()" in js for js in scripts(a, marks[0]))  # the page's picture
         cam = app.loop.camera
         got = last_camera(a, marks[0])
         np.testing.assert_allclose(got["position"], cam.position, atol=1e-9)
@@ -239,37 +249,40 @@ def test_camera_view_and_3d_view_switch_per_client(app):
         box = Letterbox.fit(640, 480, 1280 / 800)
         assert (box.padded_W, box.padded_H) == (768, 480)
         assert got["fov"] == pytest.approx(math.radians(45.0))  # pads sideways: camera's fovy
-        bg = a.messages("BackgroundImageMessage", since=marks[0])[-1]
-        img = cv2.imdecode(np.frombuffer(bg["rgb_data"], np.uint8), cv2.IMREAD_COLOR)
-        assert img.shape == (480, 768, 3)
-        assert img[:, :60].max() < 30 and img[:, -60:].max() < 30  # black bars, centred
-        # with its depth [m] at half resolution (viser's fixed point: 24 bits of 1e-5 m),
-        # pushed back by the slack; the bars far behind everything
-        bg = wait_until(lambda: next(
-            (m for m in reversed(a.messages("BackgroundImageMessage", since=marks[0]))
-             if m["depth_data"] is not None), None), what="an image with its depth")
-        packed = cv2.imdecode(np.frombuffer(bg["depth_data"], np.uint8), cv2.IMREAD_COLOR)
-        assert packed.shape == (240, 384, 3)
-        depth = (packed.astype(np.int64) @ [1, 256, 65536]) * 1e-5
-        assert depth[:, :30].min() == pytest.approx(FAR_DEPTH, abs=1e-4)
-        s = app.runner.latest().snapshot  # the tip barely moves in a frame's time
-        u, v = cam.pixel(s.x)
-        at = depth[int((v + 0.5) / 2), (box.left + int(u + 0.5)) // 2]
-        front = cam.depth(s.x) * (1.0 - MARKER_RADIUS / np.linalg.norm(s.x - cam.position))
-        assert at - DEPTH_SLACK == pytest.approx(front, abs=3e-3)
-        # what the image already shows is hidden for a, by invisible nodes of its own
-        hidden = {m["name"] for m in a.messages("FrameMessage", since=marks[0])
-                  if m.get("owner") and not m["props"].get("show_axes", True)}
-        assert {"/robot", "/surface"} <= hidden
+        # the picture: the camera image (the page letterboxes it), with the 3D scene's
+        # overlays drawn in: zeta, seen end-on, a blue dot on the tip's pixel
+        picture = pictures(a, marks[0])[-1]
+        assert picture.shape == (480, 640, 3)
+        u, v = np.round(cam.pixel(app.runner.latest().snapshot.x)).astype(int)
+        assert np.abs(picture[v, u].astype(float) - ZETA_RGB).max() < 50, picture[v, u]
+        wait_until(lambda: app.runner.latest().depth is not None, 5.0,
+                   "a frame with its depth (the overlays' occlusion)")
         assert view_b.mode == "orbit"
         assert camera_messages(b, marks[1]) == []  # b's view is untouched
-        assert b.messages("BackgroundImageMessage", since=marks[1]) == []
-        # a click on the image sets p_d at that pixel; one on the letterbox is refused
+        assert pictures(b, marks[1]) == []
+        assert not any(".enter()" in js for js in scripts(b, marks[1]))
+        # a click on the picture (the page sends its pixel) sets p_d there; one on the
+        # letterbox is refused, and only a is told
         u, v = 273.0, 397.0  # towards a corner of the admitted region
+        a.send_gui_value(CLICK_LABEL, (u, v, 1.0))
+        wait_until(lambda: np.linalg.norm(app.loop.p_d_fixed - [u, v]) < 1e-6,
+                   what="p_d at the clicked pixel")
+        mark, mark_b = a.mark(), b.mark()
+        a.send_gui_value(CLICK_LABEL, (-3.0, 200.0, 2.0))
+        wait_until(lambda: notifications(a, mark), what="the letterbox refusal")
+        assert "letterbox" in notifications(a, mark)[0]
+        assert notifications(b, mark_b) == []
+        a.send_gui_value(CLICK_LABEL, (-3.0, 200.0, 2.0))  # no new click: nothing
+        # a scene click in the camera view lands on the same pixel through the letterbox
+        u, v = 301.0, 352.0
         x, y = box.screen_from_pixel(u, v)
         a.click_scene((0, 0, 0), (0, 0, 1), screen_pos=(x, y))
         wait_until(lambda: np.linalg.norm(app.loop.p_d_fixed - [u, v]) < 1e-6,
                    what="p_d at the clicked pixel")
+        # the page says when it has shown a picture: the next one follows at once
+        n = view_a.images_sent
+        a.send_gui_value(ACK_LABEL, 1)
+        wait_until(lambda: view_a.images_sent > n, 2.0, "the next picture, on its answer")
         # the user drags the view away: the camera view puts it back
         mark = a.mark()
         a.send_camera(**{**wide, "position": (2.0, 0.0, 2.0)})
@@ -291,9 +304,10 @@ def test_camera_view_and_3d_view_switch_per_client(app):
         np.testing.assert_allclose(got["position"], wide["position"])
         np.testing.assert_allclose(got["look_at"], wide["look_at"])
         np.testing.assert_allclose(got["up_direction"], wide["up_direction"])
-        assert a.messages("BackgroundImageMessage", since=mark)[-1]["rgb_data"] is None
-        removed = {m["name"] for m in a.messages("RemoveSceneNodeMessage", since=mark)}
-        assert {"/robot", "/surface"} <= removed
+        assert any(".leave()" in js for js in scripts(a, mark))
+        sent = len(pictures(a, mark))
+        time.sleep(0.5)
+        assert len(pictures(a, mark)) == sent  # no picture after the camera view
         assert camera_messages(b, marks[1]) == []
 
 

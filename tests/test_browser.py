@@ -20,6 +20,7 @@ from viser_client import free_port
 from hvfc_viewer.app.camera_view import Letterbox
 from hvfc_viewer.app.controls import start_ellipse
 from hvfc_viewer.app.page import IMAGE_NODE, App
+from hvfc_viewer.app.picture_overlays import ZETA_RGB
 from hvfc_viewer.app.software_gl import FULL_PAGE_QUERY, LIGHT_PAGE_QUERY, LIGHT_PIXEL_RATIO
 from hvfc_viewer.app.views import CAMERA_VIEW_LABEL, ORBIT_VIEW_LABEL
 
@@ -136,6 +137,26 @@ def shown_since(page, reading) -> int:
     return page_probe.read(page)["changes"] - reading["changes"]
 
 
+# The camera view's picture as the page shows it: visible, its image's size, its rectangle.
+PICTURE_JS = """() => {
+  const i = document.querySelector('img[data-hvfc-camera]');
+  if (!i) return null;
+  const r = i.getBoundingClientRect();
+  return {shown: i.offsetParent !== null && getComputedStyle(i).display !== 'none',
+          W: i.naturalWidth, H: i.naturalHeight, rect: [r.left, r.top, r.width, r.height],
+          canvas: getComputedStyle(window.__viserMutable.canvas).visibility};
+}"""
+
+
+def screen_colour(page, x, y) -> np.ndarray:
+    """RGB the page shows at screen point (x, y) [CSS px] (a screenshot of that pixel)."""
+    import cv2
+
+    png = page.screenshot(clip={"x": x - 0.5, "y": y - 0.5, "width": 1, "height": 1})
+    bgr = cv2.imdecode(np.frombuffer(png, np.uint8), cv2.IMREAD_COLOR)
+    return bgr[0, 0, ::-1].astype(float)
+
+
 def test_a_click_in_camera_view_moves_the_tip_to_that_pixel(session):
     app, _browser, page, view = session
     settle(app)
@@ -145,17 +166,18 @@ def test_a_click_in_camera_view_moves_the_tip_to_that_pixel(session):
     r0 = page_probe.read(page)
     page.wait_for_function(f"() => window.__hvfcProbe.changes > {r0['changes'] + 2}",
                            timeout=60000)  # the camera image is shown, and changing
+    # the picture fills the canvas (letterboxed), over the paused 3D scene
     left, top, width, height = page.evaluate(CANVAS_RECT_JS)
+    shown = page.evaluate(PICTURE_JS)
+    assert shown["shown"] and (shown["W"], shown["H"]) == (640, 480)
+    np.testing.assert_allclose(shown["rect"], [left, top, width, height], atol=0.5)
+    assert shown["canvas"] == "hidden"
+    frames = page_probe.read(page)["frames"]
+    time.sleep(1.0)
+    assert page_probe.read(page)["frames"] == frames  # no WebGL frame while it is shown
     box = Letterbox.fit(640, 480, width / height)
     assert box == view.letterbox
-    # the 3D overlays are drawn in register with the image: the tool tip's node lands on
-    # the screen point of the tip's pixel (and the camera's principal point on the centre)
-    snap = app.runner.latest().snapshot
-    pixel = app.loop.camera.pixel(snap.x)
-    x, y = box.screen_from_pixel(*pixel)
-    shown = np.array(page.evaluate(WORLD_TO_SCREEN_JS, [float(c) for c in snap.x]))
-    assert np.linalg.norm(shown - [left + x * width, top + y * height]) < 1.0
-    p0 = snap.p_true
+    p0 = app.runner.latest().snapshot.p_true
     u, v = float(np.round(p0[0] - 22.0)), float(np.round(p0[1] + 14.0))
     x, y = box.screen_from_pixel(u, v)
     page.mouse.click(left + x * width, top + y * height)
@@ -181,71 +203,42 @@ def test_a_click_in_camera_view_moves_the_tip_to_that_pixel(session):
     page.get_by_text("letterbox").first.wait_for(timeout=10000)  # the notification
     page.get_by_role("button", name=ORBIT_VIEW_LABEL).click()
     wait_until(lambda: view.mode == "orbit", 10, "the 3D view")
-    # back to this page's orbit view, as it was
+    # back to this page's orbit view, as it was, drawn again
     wait_until(lambda: np.allclose(np.concatenate(page.evaluate(CAMERA_POSE_JS)),
                                    np.concatenate(orbit_pose), atol=1e-3), 10,
                "the orbit view to come back")
+    assert not page.evaluate(PICTURE_JS)["shown"]
+    frames = page_probe.read(page)["frames"]
+    page.wait_for_function(f"() => window.__hvfcProbe.frames > {frames}", timeout=10000)
 
 
-# The colour (RGBA) of the canvas's last frame at a screen point [CSS px] (the page keeps its
-# drawing buffer: viser creates the WebGL context with preserveDrawingBuffer).
-CANVAS_PIXEL_JS = """([x, y]) => {
-  const c = window.__viserMutable.canvas, r = c.getBoundingClientRect();
-  const t = document.createElement('canvas');
-  t.width = c.width; t.height = c.height;
-  const g = t.getContext('2d');
-  g.drawImage(c, 0, 0);
-  const px = Math.round((x - r.left) * c.width / r.width);
-  const py = Math.round((y - r.top) * c.height / r.height);
-  return Array.from(g.getImageData(px, py, 1, 1).data);
-}"""
-
-
-def test_the_camera_view_hides_an_overlay_behind_what_the_image_shows(session):
-    """The 3D scene is composited against the camera image's depth: of two green balls on
-    the ray through one surface pixel, the one 5 cm in front of the surface is drawn, the
-    one 5 cm behind it is hidden by the surface the image shows."""
+def test_the_camera_view_shows_the_overlays_in_register(session):
+    """The 3D scene's overlays are drawn into the picture where their points project: at
+    the tool tip's screen point the page shows zeta, seen end-on (a blue dot)."""
     app, _browser, page, view = session
     assert view.mode == "orbit"
+    settle(app)
+    orbit_pose = page.evaluate(CAMERA_POSE_JS)
     page.get_by_role("button", name=CAMERA_VIEW_LABEL).click()
     wait_until(lambda: view.mode == "camera", 10, "the camera view")
-    cam, surf = app.loop.camera, app.scenario.scene.surface
-    wait_until(lambda: app.runner.latest().depth is not None, 30, "a frame with its depth")
-    r0 = page_probe.read(page)
-    page.wait_for_function(f"() => window.__hvfcProbe.changes > {r0['changes'] + 2}",
-                           timeout=60000)  # images with their depth shown
-    left, top, width, height = page.evaluate(CANVAS_RECT_JS)
-    box = view.letterbox
-    p0 = app.runner.latest().snapshot.p_true
-    seen = {}
-    for name, pixel, offset in (("/probe_front", p0 + [-70.0, 50.0], -0.05),
-                                ("/probe_behind", p0 + [0.0, 90.0], 0.05)):
-        hit = cam.ray_plane_intersection(pixel, np.array(surf.point), surf.normal)
-        # the image shows the surface all around the ball's pixel (a ball is ~5 px wide)
-        depth = app.runner.latest().depth
-        j, i = (int(c / 2) for c in pixel)
-        around = depth[i - 5:i + 6, j - 5:j + 6]
-        assert np.abs(around - cam.depth(hit)).max() < 0.02, (name, pixel)
-        ray = (hit - cam.position) / np.linalg.norm(hit - cam.position)
-        app.server.scene.add_icosphere(name, radius=0.012, color=(0, 255, 0),
-                                       position=hit + offset * ray / (ray @ cam.cRb[2]))
-        x, y = box.screen_from_pixel(*pixel)
-        seen[name] = (left + x * width, top + y * height)
-    seen_pixel = pixel  # the one behind
-    time.sleep(1.5)  # drawn, over a few images
     try:
-        front, behind = (np.array(page.evaluate(CANVAS_PIXEL_JS, list(seen[n])), float)
-                         for n in ("/probe_front", "/probe_behind"))
+        r0 = page_probe.read(page)
+        page.wait_for_function(f"() => window.__hvfcProbe.changes > {r0['changes'] + 2}",
+                               timeout=60000)
+        time.sleep(0.5)
+        left, top, width, height = page.evaluate(CANVAS_RECT_JS)
+        x, y = view.letterbox.screen_from_pixel(*app.loop.camera.pixel(
+            app.runner.latest().snapshot.x))
+        colour = screen_colour(page, left + x * width, top + y * height)
         ARTIFACTS.mkdir(exist_ok=True)
-        page.screenshot(path=str(ARTIFACTS / "browser_camera_view_depth.png"))
+        page.screenshot(path=str(ARTIFACTS / "browser_camera_view_overlays.png"))
     finally:
-        for name in seen:
-            app.server.scene.remove_by_name(name)
         page.get_by_role("button", name=ORBIT_VIEW_LABEL).click()
         wait_until(lambda: view.mode == "orbit", 10, "the 3D view")
-    assert front[1] > front[0] + 60 and front[1] > front[2] + 60, front  # green: drawn
-    u, v = (int(round(c)) for c in seen_pixel)  # hidden: the camera image's own colour there
-    assert np.abs(behind[:3] - app.runner.latest().image[v, u]).max() < 30, behind
+        wait_until(lambda: np.allclose(np.concatenate(page.evaluate(CAMERA_POSE_JS)),
+                                       np.concatenate(orbit_pose), atol=1e-3), 10,
+                   "the orbit view to come back")
+    assert np.abs(colour - ZETA_RGB).max() < 60, colour
 
 
 def test_a_click_on_the_surface_in_3d_moves_the_tip_to_its_projection(session):

@@ -5,8 +5,9 @@ orbit view, and the camera view's letterbox.
   pixel <-> world for clicks on it.
 - `pip_panel`: the picture-in-picture panel for one viewer camera: it faces the viewer, at
   a fixed share of the canvas height, in the canvas's lower-left corner.
-- `Letterbox`: the camera image padded to the canvas's aspect (centred), the viewer's field
-  of view that makes the padded image fill the canvas, and canvas point <-> image pixel.
+- `Letterbox`: the camera image fitted to the canvas (centred, aspect kept: the page's
+  `object-fit: contain`), the viewer's field of view that looks through the camera onto
+  the whole canvas, and canvas point <-> image pixel.
 - `camera_pose`: the viewer pose that looks through the eye-to-hand camera.
 
 Frames: world {B} (z up); camera frames in the vision / OpenCV convention (x right, y down,
@@ -26,7 +27,6 @@ from ..rig.camera import PinholeCamera
 
 PIP_DISTANCE = 0.05  # [m] in front of the viewer: nearer than anything the user looks at
 PIP_MARGIN = 0.02  # share of the canvas height between the panel and the canvas edges
-PAD_STEP = 4  # [px] a letterbox pads by a multiple of this: centred at half resolution too
 
 
 @dataclass(frozen=True)
@@ -97,51 +97,35 @@ def pip_panel(W: int, H: int, position, R_world_viewer: np.ndarray, fov_y: float
 
 @dataclass(frozen=True)
 class Letterbox:
-    """The W x H camera image centred in a padded frame of the canvas's aspect: the
-    padded frame fills the canvas (viser stretches a background image over it)."""
+    """The W x H camera image centred in a frame of the canvas's aspect (padded_W x
+    padded_H image pixels, not whole numbers in general): the frame fills the canvas."""
 
     W: int
     H: int
-    padded_W: int
-    padded_H: int
+    padded_W: float
+    padded_H: float
 
     @classmethod
     def fit(cls, W: int, H: int, canvas_aspect: float) -> Letterbox:
-        """Pad to `canvas_aspect` (width / height), by a multiple of PAD_STEP pixels so that
-        the image stays exactly centred, at full and at half resolution (its depth image)."""
+        """Pad to `canvas_aspect` (width / height), sideways or above and below."""
         if not (math.isfinite(canvas_aspect) and canvas_aspect > 0.0):
             raise ValueError(f"canvas aspect must be a positive number, got {canvas_aspect!r}")
-        k = PAD_STEP
         if canvas_aspect >= W / H:
-            return cls(W, H, W + k * round((H * canvas_aspect - W) / k), H)
-        return cls(W, H, W, H + k * round((W / canvas_aspect - H) / k))
+            return cls(W, H, max(float(W), H * canvas_aspect), float(H))
+        return cls(W, H, float(W), max(float(H), W / canvas_aspect))
 
     @property
-    def left(self) -> int:
-        return (self.padded_W - self.W) // 2
+    def left(self) -> float:
+        return 0.5 * (self.padded_W - self.W)
 
     @property
-    def top(self) -> int:
-        return (self.padded_H - self.H) // 2
+    def top(self) -> float:
+        return 0.5 * (self.padded_H - self.H)
 
     def fov_y(self, camera_fovy: float) -> float:
         """The viewer's vertical field of view [rad] that shows the padded frame when the
         camera's own is `camera_fovy` [rad]."""
         return 2.0 * math.atan(math.tan(0.5 * camera_fovy) * self.padded_H / self.H)
-
-    def pad(self, image: np.ndarray, scale: int = 1, fill: float = 0) -> np.ndarray:
-        """The image centred in a frame of the padded size filled with `fill` (black); an
-        image at 1/`scale` of the camera's resolution in a frame at 1/`scale` of it."""
-        W, H, pw, ph = (n // scale for n in (self.W, self.H, self.padded_W, self.padded_H))
-        if scale not in (1, 2) or image.shape[:2] != (H, W):
-            raise ValueError(f"image of {image.shape[1]}x{image.shape[0]} px, "
-                             f"expected {W}x{H} (1/{scale} of {self.W}x{self.H})")
-        if (pw, ph) == (W, H):
-            return image
-        out = np.full((ph, pw) + image.shape[2:], fill, image.dtype)
-        top, left = self.top // scale, self.left // scale
-        out[top:top + H, left:left + W] = image
-        return out
 
     def pixel_from_screen(self, x: float, y: float) -> np.ndarray | None:
         """Image pixel (u, v) under canvas point (x, y) (0..1), or None in the padding."""

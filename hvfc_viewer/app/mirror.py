@@ -18,6 +18,7 @@ from ..rig.camera import PinholeCamera
 from ..rig.plant import Plant
 from ..rig.scene import SurfaceConfig
 from ..sim.scenario import Scenario
+from .picture_overlays import PUSH_ARROW_SCALE, draw_scene_overlays
 from .realtime import Published
 from .scene_nodes import Overlays, add_robot, add_stage, pose_robot
 
@@ -96,8 +97,8 @@ class SceneMirror:
             push = np.linalg.norm(pub.spring_force) > 1e-9
             self._push.visible = bool(push)
             if push and pub.grab_point is not None:
-                self._push.points = np.array([[pub.grab_point,
-                                               pub.grab_point + 0.01 * pub.spring_force]])
+                tip = pub.grab_point + PUSH_ARROW_SCALE * pub.spring_force
+                self._push.points = np.array([[pub.grab_point, tip]])
 
     def record(self, pub: Published) -> None:
         """Keep the tip's pixel over the last PATH_SECONDS (call for every publication)."""
@@ -116,3 +117,14 @@ class SceneMirror:
         if pub.image is None:
             return None
         return draw_overlays(pub.image, s.p_meas, s.p_d, [p for _, p in self.path])
+
+    def picture_frame(self, pub: Published, frame: np.ndarray) -> np.ndarray:
+        """`frame` (a `camera_frame`) with the 3D scene's overlays drawn into it, hidden
+        where the frame's depth (if it has one) shows something in front: the camera
+        view's picture."""
+        s = pub.snapshot
+        target = self.overlays.target_point(s.p_d, s.surface_offset)
+        push = None
+        if pub.grab_point is not None and np.linalg.norm(pub.spring_force) > 1e-9:
+            push = (pub.grab_point, pub.spring_force)
+        return draw_scene_overlays(frame, self.camera, pub.depth, s.x, s.F_e, target, push)

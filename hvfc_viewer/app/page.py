@@ -78,7 +78,8 @@ class App:
         self.views = Views(self.server, self.loop.camera,
                            math.radians(self.scenario.scene.camera.fovy_deg),
                            gui_order=self.controls.view_order, refuse=self.refuse,
-                           want_frame=self.runner.want_frame)
+                           want_frame=self.runner.want_frame,
+                           on_pixel=self.controls.request_target)
         self.server.scene.on_click()(self._on_scene_click)
         self.recorder = Recorder(self.server, self.runner, scenario_name, root=records_root)
         # Target admission (rig/reach.py) on the browsers' callbacks, from the arm's latest
@@ -214,7 +215,9 @@ class App:
                 if frame_key != last_frame:  # a new display frame, or a new target on it
                     frame = self.mirror.camera_frame(pub)
                     if frame is not None:
-                        self.views.offer(frame, pub.depth)
+                        picture = (self.mirror.picture_frame(pub, frame)
+                                   if self.views.wants_picture() else None)
+                        self.views.offer(frame, picture)
                         last_frame = frame_key
                 if now >= next_scene or self._dragging:
                     self.mirror.update(pub, self._dragging)

@@ -138,6 +138,11 @@ class Overlays:
     def _slab_centre(self, offset: np.ndarray) -> np.ndarray:
         return self._point + offset - 0.5 * SURFACE_THICKNESS * self.surface.normal
 
+    def target_point(self, p_d: np.ndarray, surface_offset: np.ndarray) -> np.ndarray | None:
+        """[m] where p_d's ray meets the surface moved by `surface_offset` (None: never)."""
+        return self.camera.ray_plane_intersection(p_d, self._point + surface_offset,
+                                                  self.surface.normal)
+
     def show(self, x: np.ndarray, F_e: np.ndarray, zeta: np.ndarray, p_d: np.ndarray,
              surface_offset: np.ndarray) -> None:
         """Move the overlays to a state (call inside `server.atomic()`): the tip at `x`,
@@ -145,8 +150,7 @@ class Overlays:
         if not np.array_equal(surface_offset, self._offset):
             self._offset = np.array(surface_offset, float)
             self._surface.position = self._slab_centre(self._offset)
-        target = self.camera.ray_plane_intersection(p_d, self._point + self._offset,
-                                                    self.surface.normal)
+        target = self.target_point(p_d, self._offset)
         self._tool.position = x
         self._target.visible = target is not None
         if target is not None:

@@ -15,10 +15,10 @@ draws fast may still be decoding). A page then shows about one new image every t
 A frame that cannot go out (an error while sending) is recorded in `stream_error`, and the
 stream goes on while the browser is connected.
 
-Depth: in a camera view the frame goes out with its depth image (rendered at half the
-resolution), and the page composites the 3D overlays against it, so that the arm hides an
-overlay behind it. The depth is pushed back by DEPTH_SLACK, so that an overlay on what it
-marks (the target on the surface, the tip's sphere around the marker) is not hidden by it.
+The camera view shows each browser a picture rather than a texture (camera_picture): the
+camera image with the 3D scene's overlays drawn into it by the server (picture_overlays,
+against the frame's depth image), while that page's 3D scene is paused. The stream sends
+the next picture once the page says it has shown the last one.
 """
 
 from __future__ import annotations
@@ -35,6 +35,7 @@ import viser
 import viser.transforms as vtf
 
 from ..rig.camera import PinholeCamera
+from .camera_picture import Picture
 from .camera_view import Letterbox, ViewerPose, camera_pose, pip_panel, pose_matches
 from .software_gl import LIGHT_PAGE_NOTE, lighten_if_software
 
@@ -44,9 +45,6 @@ warnings.filterwarnings("ignore", message=r"Queued a \w+ on a closed connection"
                         category=UserWarning)
 
 IMAGE_NODE = "/camera_image"
-# Shared nodes that the camera image already shows, hidden in a camera view (for that
-# browser only, by an invisible node of the same name in its own scope).
-SHOWN_BY_THE_IMAGE = ("/robot", "/surface", "/floor", "/eth_camera")
 PIP_SIZES = {"small": 0.36, "large": 0.72}  # share of the canvas height
 PIP_CHOICES = ("small", "large", "hidden")
 CAMERA_VIEW_LABEL = "camera view (through the eye-to-hand camera)"
@@ -56,8 +54,6 @@ PING_TIMEOUT = 2.0  # [s] a browser that does not answer gets the next frame any
 PING_ROUND_TRIPS = 2  # frames a page draws between two images (one lets each overtake)
 MIN_IMAGE_PERIOD = 1.0 / 15.0  # [s] and at least this long (a fast page, a slow decode)
 JPEG_QUALITY = 85
-DEPTH_SLACK = 0.02  # [m] the camera view's depth pushed back by this (module docstring)
-FAR_DEPTH = 100.0  # [m] the letterbox's depth: behind everything
 LIGHT_PAGE_ORDER = 1e6  # the lighter page's note: after every folder of the panel
 SNAP_BACK_PERIOD = 0.25  # [s] a camera view puts a moved camera back at most this often
 
@@ -69,26 +65,27 @@ class ClientView:
     def __init__(self, client: viser.ClientHandle, camera: PinholeCamera, fovy: float,
                  gui_order: float, connected: Callable[[], bool] = lambda: True,
                  refuse: Callable[[str, viser.ClientHandle], None] | None = None,
-                 want_frame: Callable[[bool], None] = lambda depth: None) -> None:
+                 want_frame: Callable[[bool], None] = lambda depth: None,
+                 on_pixel: Callable[[float, float, viser.ClientHandle], None] | None = None
+                 ) -> None:
         self.client, self.camera, self.fovy = client, camera, fovy  # fovy [rad]
         self._connected = connected
         self._refuse = refuse
         self._want_frame = want_frame
+        self._on_pixel = on_pixel
         self.W, self.H = camera.width, camera.height
         self._lock = threading.Lock()
         self._cond = threading.Condition()
         self._frame: np.ndarray | None = None
-        self._depth: np.ndarray | None = None
+        self._picture: np.ndarray | None = None
         self._frame_seq = 0
         self._closed = False
         self.mode = "orbit"  # or "camera"
-        self._left = 0  # how many times the camera view was left (the stream checks it)
         self.pip_size = "small"
         self.saved: ViewerPose | None = None  # the orbit pose to return to
         self.letterbox = Letterbox.fit(self.W, self.H, self._aspect())
         self.images_sent = 0
         self.stream_error: str | None = None  # the last frame that could not go out, why
-        self._hidden: list[viser.SceneNodeHandle] = []
         self._snapped = 0.0  # [s] monotonic time the camera view last put the camera back
         with client.gui.add_folder("View", order=gui_order):
             self.camera_button = client.gui.add_button(
@@ -101,6 +98,7 @@ class ClientView:
                 hint="The camera image in the 3D view: small, large or hidden.")
         client.gui.add_markdown(LIGHT_PAGE_NOTE, order=LIGHT_PAGE_ORDER)  # the panel's end
         lighten_if_software(client)  # no GPU: the page reloads at a lower pixel ratio
+        self.picture = Picture(client, self._on_picture_click)
         self.panel = self._pip_panel()
         blank = np.zeros((self.H, self.W, 3), np.uint8)
         self.image = client.scene.add_image(
@@ -157,10 +155,9 @@ class ClientView:
         with self.client.atomic():
             pose.apply(self.client.camera)
             self.image.visible = False
-            self._hidden = [self.client.scene.add_frame(name, show_axes=False, visible=False)
-                            for name in SHOWN_BY_THE_IMAGE]
             self.camera_button.disabled = True
             self.orbit_button.disabled = False
+            self.picture.enter()
         self._wake()
 
     def leave_camera_view(self) -> None:
@@ -168,19 +165,31 @@ class ClientView:
             if self.mode != "camera":
                 return
             self.mode = "orbit"
-            self._left += 1
             saved, self.saved = self.saved, None
         with self.client.atomic():
-            for node in self._hidden:
-                node.remove()
-            self._hidden = []
-            self.client.scene.set_background_image(None)
+            self.picture.leave()
             if saved is not None:
                 saved.apply(self.client.camera)
             self.camera_button.disabled = False
             self.orbit_button.disabled = True
         self._follow_camera()
         self._wake()
+
+    def _on_picture_click(self, u: float, v: float) -> None:
+        """A click on the camera view's picture, at image pixel (u, v) (the page's)."""
+        if not (math.isfinite(u) and math.isfinite(v)):
+            self._refuse_click(f"click on the camera image: ({u!r}, {v!r}) is not a pixel")
+            return
+        if not (-0.5 <= u <= self.W - 0.5 and -0.5 <= v <= self.H - 0.5):
+            self._refuse_click("click outside the camera image (on the letterbox)")
+            return
+        if self._on_pixel is not None:
+            self._on_pixel(min(max(u, 0.0), self.W - 1.0), min(max(v, 0.0), self.H - 1.0),
+                           self.client)
+
+    def _refuse_click(self, reason: str) -> None:
+        if self._refuse is not None:
+            self._refuse(reason, self.client)
 
     async def _on_camera_button(self, _event) -> None:
         self.enter_camera_view()
@@ -235,13 +244,13 @@ class ClientView:
             self.image.visible = visible
 
     # -- the image stream ----------------------------------------------------------------
-    def offer(self, frame: np.ndarray, depth: np.ndarray | None = None) -> None:
-        """The newest camera frame (RGB, W x H, with its 2D overlays drawn) and its depth
-        image [m] if it has one (at 1/2 or full resolution): the stream thread sends it when
-        this browser has taken the previous one (it asks for the next with `want_frame`,
-        and for its depth in a camera view)."""
+    def offer(self, frame: np.ndarray, picture: np.ndarray | None = None) -> None:
+        """The newest camera frame (RGB, W x H, with its 2D overlays drawn) and the camera
+        view's picture of it (with the 3D overlays too), if there is one: the stream thread
+        sends one of them when this browser has taken the previous one (it asks for the
+        next with `want_frame`, with the depth the picture needs in a camera view)."""
         with self._cond:
-            self._frame, self._depth = frame, depth
+            self._frame, self._picture = frame, picture
             self._frame_seq += 1
             self._cond.notify()
 
@@ -267,16 +276,20 @@ class ClientView:
                     return
                 if self._frame is None or self._frame_seq == sent:
                     continue  # none yet: ask again
-                frame, depth, sent = self._frame, self._depth, self._frame_seq
+                frame, picture, sent = self._frame, self._picture, self._frame_seq
             if not self._connected():  # gone (its disconnect callback may still be coming)
                 return
             t_sent = time.monotonic()
             try:
-                if not self._show(frame, depth):
+                shown = self._show(frame, picture)
+                if shown is None:
                     continue
                 self.images_sent += 1
-                for _ in range(PING_ROUND_TRIPS):
-                    self.client.local_storage.get_item(PING_KEY, timeout=PING_TIMEOUT)
+                if shown == "picture":
+                    self.picture.wait_shown()  # (a page that does not say: ACK_TIMEOUT)
+                else:
+                    for _ in range(PING_ROUND_TRIPS):
+                        self.client.local_storage.get_item(PING_KEY, timeout=PING_TIMEOUT)
             except TimeoutError:
                 continue
             except Exception as exc:  # noqa: BLE001
@@ -289,22 +302,18 @@ class ClientView:
             if rest > 0.0:  # a page that draws fast still gets the time to decode it
                 time.sleep(rest)
 
-    def _show(self, frame: np.ndarray, depth: np.ndarray | None = None) -> bool:
-        """Send `frame` the way this browser shows it now; False if it shows none."""
+    def _show(self, frame: np.ndarray, picture: np.ndarray | None = None) -> str | None:
+        """Send the image this browser shows now: "picture" (a camera view), "panel" (the
+        picture-in-picture panel) or None (it shows none)."""
         with self._lock:
-            mode, box, size, left = self.mode, self.letterbox, self.pip_size, self._left
+            mode, size = self.mode, self.pip_size
         if mode == "camera":
-            if depth is not None:
-                depth = box.pad(depth + DEPTH_SLACK, self.H // depth.shape[0], FAR_DEPTH)
-            self.client.scene.set_background_image(box.pad(frame), format="jpeg",
-                                                   jpeg_quality=JPEG_QUALITY, depth=depth)
-            with self._lock:
-                late = self._left != left
-            if late:  # the view was left while this image was on its way: take it back
-                self.client.scene.set_background_image(None)
-            return True
+            if picture is None:  # a frame from before the camera view: the next has one
+                return None
+            self.picture.send(picture)
+            return "picture"
         if size == "hidden":
-            return False
+            return None
         # The panel is drawn `share` of the canvas tall: send it at that size, not more.
         drawn_h = PIP_SIZES[size] * max(1, self.client.camera.image_height)
         if drawn_h < 0.9 * self.H:
@@ -312,7 +321,7 @@ class ClientView:
             w = max(16, int(round(h * self.W / self.H)))
             frame = cv2.resize(frame, (w, h), interpolation=cv2.INTER_AREA)
         self.image.image = frame
-        return True
+        return "panel"
 
 
 class Views:
@@ -321,9 +330,11 @@ class Views:
     def __init__(self, server: viser.ViserServer, camera: PinholeCamera, fovy: float,
                  gui_order: float,
                  refuse: Callable[[str, viser.ClientHandle], None] | None = None,
-                 want_frame: Callable[[bool], None] = lambda depth: None) -> None:
+                 want_frame: Callable[[bool], None] = lambda depth: None,
+                 on_pixel: Callable[[float, float, viser.ClientHandle], None] | None = None
+                 ) -> None:
         self._server, self.camera, self.fovy, self.gui_order = server, camera, fovy, gui_order
-        self._refuse, self._want_frame = refuse, want_frame
+        self._refuse, self._want_frame, self._on_pixel = refuse, want_frame, on_pixel
         self._views: dict[int, ClientView] = {}
         self._lock = threading.Lock()
         server.on_client_connect(self._connect)
@@ -333,7 +344,8 @@ class Views:
         cid = client.client_id
         view = ClientView(client, self.camera, self.fovy, self.gui_order,
                           connected=lambda: cid in self._server.get_clients(),
-                          refuse=self._refuse, want_frame=self._want_frame)
+                          refuse=self._refuse, want_frame=self._want_frame,
+                          on_pixel=self._on_pixel)
         with self._lock:
             self._views[client.client_id] = view
 
@@ -351,9 +363,13 @@ class Views:
         with self._lock:
             return list(self._views.values())
 
-    def offer(self, frame: np.ndarray, depth: np.ndarray | None = None) -> None:
+    def wants_picture(self) -> bool:
+        """Whether a browser is in a camera view (and so needs the camera view's picture)."""
+        return any(view.mode == "camera" for view in self.all())
+
+    def offer(self, frame: np.ndarray, picture: np.ndarray | None = None) -> None:
         for view in self.all():
-            view.offer(frame, depth)
+            view.offer(frame, picture)
 
     def close(self) -> None:
         for view in self.all():
