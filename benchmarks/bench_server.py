@@ -16,7 +16,9 @@ The machine's load average is printed beside the figures: other work on the same
 changes them. `--nice N` runs chromium's threads at niceness N, so that the simulation,
 at the default priority, comes first on the shared cores. Without a GPU the page at the
 plain URL reloads itself at the lighter page's pixel ratio (app/software_gl.py); the line
-says which URL was measured, and `--query '?fixedDpr=1'` measures every pixel.
+says which URL was measured, and `--query '?fixedDpr=1'` measures every pixel. In the
+camera view the page shows a picture (app/camera_picture.py) and draws no WebGL frame: its
+"frames/s" is 0 there. The first line gives what one image costs the server.
 """
 
 from __future__ import annotations
@@ -134,6 +136,38 @@ def measure(n_clients: int, seconds: float, view: str | None = None, nice: int =
         app.stop()
 
 
+def renders(n: int = 30) -> None:
+    """What one image costs the server: the display frame and its depth image (rendered in
+    the loop's thread), the camera view's picture overlays, the JPEG encode [ms]."""
+    import cv2
+
+    from hvfc_viewer.app.picture_overlays import draw_scene_overlays
+    from hvfc_viewer.sim.loop import Loop
+    from hvfc_viewer.sim.scenario import load_scenario
+
+    loop = Loop(load_scenario("default"), log=False)
+    for _ in range(50):
+        loop.tick()
+    plant, s = loop.plant, loop.snapshot()
+    image, depth = plant.render(), plant.render_depth(4)
+
+    def ms(f) -> float:
+        f()
+        t0 = time.perf_counter()
+        for _ in range(n):
+            f()
+        return (time.perf_counter() - t0) / n * 1e3
+
+    parts = {"display frame 640x480": ms(plant.render),
+             "depth 1/2": ms(lambda: plant.render_depth(2)),
+             "depth 1/4": ms(lambda: plant.render_depth(4)),
+             "picture overlays": ms(lambda: draw_scene_overlays(
+                 image, loop.camera, depth, s.x, s.F_e + [4.0, 0.0, 0.0], s.x)),
+             "JPEG q85": ms(lambda: cv2.imencode(".jpg", image,
+                                                 [cv2.IMWRITE_JPEG_QUALITY, 85]))}
+    print("renders [ms]: " + ", ".join(f"{k} {v:.2f}" for k, v in parts.items()), flush=True)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seconds", type=float, default=10.0)
@@ -150,6 +184,7 @@ def main() -> None:
                     help="the page's URL query, e.g. '?fixedDpr=0.5' (viser's pixel ratio)")
     args = ap.parse_args()
     VIEWPORT[:] = args.viewport
+    renders()
     for n in args.clients:
         measure(n, args.seconds)
     if args.browser:

@@ -27,12 +27,13 @@ from hvfc_viewer.app.views import CAMERA_VIEW_LABEL, ORBIT_VIEW_LABEL
 IN_CI = os.environ.get("CI", "").lower() == "true"
 ARTIFACTS = pathlib.Path(__file__).resolve().parent.parent / "artifacts"
 VIEWPORT = {"width": 1280, "height": 800}
-# Camera images shown a second, measured in the page: a floor this machine meets. The
-# product goal is 10 a second; measured here (benchmarks/bench_server.py --browser,
-# README), the page without a GPU, at the pixel ratio it switches itself to, shows 10-11.7 a
-# second in the 3D view and 9-10.1 in the camera view (this test: 9.9-11.1), and at the full
-# ratio 5.6-9 (4.5-6.5 when other work shares the two cores).
-SHOWN_PER_SECOND_FLOOR = 4.0
+# Camera images shown a second, measured in the page: floors this machine meets. The
+# product goal is 10 a second. Measured here (benchmarks/bench_server.py --browser, README),
+# the page without a GPU, at the pixel ratio it switches itself to: the camera view (a
+# picture of the page, its 3D scene paused) 14.2-14.9 a second, at the stream's 15 a second
+# cap (this test: 14.6); the 3D view, where the panel is a texture of the 3D scene, 7.6-10.3
+# (this test: 8.8), and 4.5-6.5 at the full pixel ratio or when other work shares the cores.
+SHOWN_PER_SECOND_FLOOR = {"camera": 10.0, "orbit": 4.0}
 
 pytestmark = [pytest.mark.slow, pytest.mark.filterwarnings(
     "ignore:Queued a .* on a closed connection:UserWarning")]
@@ -319,7 +320,7 @@ def test_the_camera_image_the_page_shows_changes_often(session, mode):
                f"drew {rates['frames']:.1f} frames a second, real-time factor {rtf:.3f}, "
                f"load average {load:.2f}; the view's stream: {view.stream_error or 'running'})")
     print(figures)  # (pytest -s or -rP shows it)
-    assert rates["changes"] >= SHOWN_PER_SECOND_FLOOR, figures
+    assert rates["changes"] >= SHOWN_PER_SECOND_FLOOR[mode], figures
 
 
 CANVAS_RATIO_JS = """() => { const c = window.__viserMutable.canvas;

@@ -84,3 +84,36 @@ def test_commands_from_other_threads_apply_and_bad_ones_are_recorded(loop):
     finally:
         r.stop()
     assert not r.alive
+
+
+def test_display_frames_come_when_asked_with_a_recent_depth_image(loop):
+    """A frame per request; its depth image (a quarter of its resolution) rendered again
+    only when it is DEPTH_MAX_AGE old, and none when no reader asks for it."""
+    from hvfc_viewer.app.realtime import DEPTH_MAX_AGE, DEPTH_SCALE
+
+    r = RealtimeRunner(loop)
+    r.start()
+    try:
+        def frame(depth):
+            seq = r.latest().image_seq if r.latest() else 0
+            r.want_frame(depth)
+            t0 = time.monotonic()
+            while (p := r.latest()) is None or p.image_seq == seq:
+                assert time.monotonic() - t0 < 5.0, "no frame"
+                time.sleep(0.002)
+            return p
+
+        first = frame(True)
+        assert first.image.shape == (480, 640, 3)
+        assert first.depth.shape == (480 // DEPTH_SCALE, 640 // DEPTH_SCALE)
+        near = [p for p in (frame(True), frame(True))
+                if p.snapshot.t - first.snapshot.t < DEPTH_MAX_AGE - 0.005]
+        assert near  # frames come at the publication rate (30 a second)
+        assert all(p.depth is first.depth for p in near)  # within DEPTH_MAX_AGE: reused
+        time.sleep(DEPTH_MAX_AGE + 0.05)
+        later = frame(True)
+        assert later.depth is not first.depth
+        time.sleep(DEPTH_MAX_AGE + 0.05)
+        assert frame(False).depth is None  # old, and nobody asked
+    finally:
+        r.stop()

@@ -8,8 +8,10 @@ replaces about 30 times a second. The runner never waits for its readers.
 Display frames: the camera frame a page shows is rendered (full, 640x480) when a reader
 has asked for one (`want_frame`), at the next publication, so that the loop renders no
 more full frames than the pages take (vision may read a small window only). A reader that
-composites 3D overlays against the image (a camera view) asks for its depth image too,
-rendered with it at 1/DEPTH_SCALE of its resolution.
+draws the 3D overlays into the image (a camera view) asks for its depth image too, at
+1/DEPTH_SCALE of its resolution, rendered again when it is DEPTH_MAX_AGE old (the loop's
+thread pays for them: a display frame 9.5-11 ms, a depth image at half resolution 5-5.7 ms,
+at a quarter 3.4; the first line of benchmarks/bench_server.py).
 
 Pacing: simulated time follows wall-clock time. When the machine cannot keep up, the
 runner drops the deficit (it runs slower than real time instead of bursting to catch up)
@@ -29,7 +31,8 @@ from ..sim.loop import Loop, Snapshot
 
 MAX_LAG = 0.1  # [s] behind wall clock by more than this: drop the deficit
 RTF_WINDOW = 1.0  # [s] wall-clock window of the real-time-factor estimate
-DEPTH_SCALE = 2  # the display frame's depth image at half its resolution (4.4 ms, not 8.8)
+DEPTH_SCALE = 4  # the display frame's depth image at a quarter of its resolution
+DEPTH_MAX_AGE = 0.1  # [s] simulated: a depth image is used for frames up to this much newer
 
 
 @dataclass(frozen=True)
@@ -74,6 +77,7 @@ class RealtimeRunner:
         self._depth: np.ndarray | None = None
         self._image_seq = 0
         self._image_time = -1.0  # [s] simulated time of the display frame
+        self._depth_time = -1.0  # [s] simulated time of its depth image
         self.errors: list[str] = []  # commands that raised, with the reason
         self.tick_lag = collections.deque(maxlen=20000)  # [s] wall-clock lateness per tick
 
@@ -178,11 +182,16 @@ class RealtimeRunner:
             depth, self._depth_wanted = self._depth_wanted, False
             t = loop.plant.time
             fresh = self._image is None or t != self._image_time  # paused: the same picture
-            if fresh or (depth and self._depth is None):
+            if fresh:
                 self._image = loop.plant.render().copy()  # the loop's thread owns the plant
-                self._depth = loop.plant.render_depth(DEPTH_SCALE) if depth else None
                 self._image_seq += 1
                 self._image_time = t
+            recent = self._depth is not None and 0.0 <= t - self._depth_time < DEPTH_MAX_AGE
+            if depth and not recent:
+                self._depth = loop.plant.render_depth(DEPTH_SCALE)
+                self._depth_time = t
+            elif not recent:
+                self._depth = None
         self._seq += 1
         self._latest = Published(
             seq=self._seq, snapshot=snap, image=self._image, image_seq=self._image_seq,

@@ -2,23 +2,26 @@
 view, or the camera view (it looks through the eye-to-hand camera, the image filling the
 canvas), with its own view controls, and its own paced image stream.
 
-Pacing: a browser that draws with software WebGL can take a tenth of a second per frame;
-the page takes in new messages once per frame, and an image it takes in is decoded
-asynchronously and drawn a frame later; a newer image taken in before then cancels that
-decode. If images come faster than that, every new one overtakes the previous and the
-picture freezes (measured: one shown a second or less, whatever the send rate). So each
-browser gets the newest camera frame only once it could show the previous one: after
-sending a frame, its stream thread makes PING_ROUND_TRIPS round trips through the page's
-message queue (a localStorage read, which the page answers in the frame that takes it in),
-and only then sends the next, no sooner than MIN_IMAGE_PERIOD after it (a page that
-draws fast may still be decoding). A page then shows about one new image every two frames.
-A frame that cannot go out (an error while sending) is recorded in `stream_error`, and the
-stream goes on while the browser is connected.
+Pacing, in the orbit view (the panel is a texture of the 3D scene): a browser that draws
+with software WebGL can take a tenth of a second per frame; the page takes in new messages
+once per frame, and an image it takes in is decoded asynchronously and drawn a frame
+later; a newer image taken in before then cancels that decode. If images come faster than
+that, every new one overtakes the previous and the picture freezes (measured: one shown a
+second or less, whatever the send rate). So each browser gets the newest camera frame only
+once it could show the previous one: after sending a frame, its stream thread makes
+PING_ROUND_TRIPS round trips through the page's message queue (a localStorage read, which
+the page answers in the frame that takes it in), and only then sends the next. A page then
+shows about one new image every two frames.
 
-The camera view shows each browser a picture rather than a texture (camera_picture): the
+The camera view shows the browser a picture rather than a texture (camera_picture): the
 camera image with the 3D scene's overlays drawn into it by the server (picture_overlays,
-against the frame's depth image), while that page's 3D scene is paused. The stream sends
+against the frame's depth image), while that page's 3D scene is paused; the stream sends
 the next picture once the page says it has shown the last one.
+
+In both, no sooner than MIN_IMAGE_PERIOD after the last image (a page that draws fast may
+still be decoding; and each image is a render of the loop's). A frame that cannot go out
+(an error while sending) is recorded in `stream_error`, and the stream goes on while the
+browser is connected.
 """
 
 from __future__ import annotations
