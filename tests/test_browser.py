@@ -139,13 +139,15 @@ def shown_since(page, reading) -> int:
 
 
 # The camera view's picture as the page shows it: visible, its image's size, its rectangle.
+# (The page keeps two, and shows the one it has decoded the newest picture in.)
 PICTURE_JS = """() => {
-  const i = document.querySelector('img[data-hvfc-camera]');
-  if (!i) return null;
+  const all = [...document.querySelectorAll('img[data-hvfc-camera]')];
+  const i = all.find((x) => getComputedStyle(x).display !== 'none');
+  const canvas = getComputedStyle(window.__viserMutable.canvas).visibility;
+  if (!i) return {shown: false, count: all.length, canvas};
   const r = i.getBoundingClientRect();
-  return {shown: i.offsetParent !== null && getComputedStyle(i).display !== 'none',
-          W: i.naturalWidth, H: i.naturalHeight, rect: [r.left, r.top, r.width, r.height],
-          canvas: getComputedStyle(window.__viserMutable.canvas).visibility};
+  return {shown: true, count: all.length, W: i.naturalWidth, H: i.naturalHeight,
+          rect: [r.left, r.top, r.width, r.height], canvas};
 }"""
 
 
@@ -170,7 +172,7 @@ def test_a_click_in_camera_view_moves_the_tip_to_that_pixel(session):
     # the picture fills the canvas (letterboxed), over the paused 3D scene
     left, top, width, height = page.evaluate(CANVAS_RECT_JS)
     shown = page.evaluate(PICTURE_JS)
-    assert shown["shown"] and (shown["W"], shown["H"]) == (640, 480)
+    assert shown["shown"] and shown["count"] == 2 and (shown["W"], shown["H"]) == (640, 480)
     np.testing.assert_allclose(shown["rect"], [left, top, width, height], atol=0.5)
     assert shown["canvas"] == "hidden"
     frames = page_probe.read(page)["frames"]

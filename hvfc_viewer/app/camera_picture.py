@@ -48,32 +48,45 @@ PAGE_SCRIPT = """(() => {
   const old = window.__hvfcPicture;
   if (old && old.timer) clearInterval(old.timer);
   if (old && old.drain) clearInterval(old.drain);
-  if (old && old.img) old.img.remove();
+  if (old && old.imgs) old.imgs.forEach((i) => i.remove());
   const P = window.__hvfcPicture = {shown: 0, clicks: 0, loading: false, source: null,
-                                    active: false, drain: null};
-  const img = P.img = document.createElement('img');
-  img.dataset.hvfcCamera = '1';
-  img.decoding = 'async';
-  img.draggable = false;
-  Object.assign(img.style, {position: 'absolute', left: '0', top: '0', width: '100%%',
-    height: '100%%', objectFit: 'contain', background: '#000', zIndex: '1',
-    display: 'none', cursor: 'crosshair', userSelect: 'none'});
-  m.canvas.parentElement.parentElement.prepend(img);
+                                    active: false, drain: null, front: 0};
+  // Two images, one shown: the next picture is decoded in the hidden one, then they swap
+  // (a src changed in place may show nothing until it is decoded: a black flash).
+  const host = m.canvas.parentElement.parentElement;
+  P.imgs = [0, 1].map(() => {
+    const img = document.createElement('img');
+    img.dataset.hvfcCamera = '1';
+    img.draggable = false;
+    Object.assign(img.style, {position: 'absolute', left: '0', top: '0', width: '100%%',
+      height: '100%%', objectFit: 'contain', background: '#000', zIndex: '1',
+      display: 'none', cursor: 'crosshair', userSelect: 'none'});
+    host.prepend(img);
+    return img;
+  });
   const send = (uuid, value) =>
     m.sendMessage({type: 'GuiUpdateMessage', uuid: uuid, updates: {value: value}});
+  const show = () => P.imgs.forEach((img, k) =>
+    img.style.display = P.active && k === P.front ? '' : 'none');
   const next = () => {
-    if (P.loading || !P.source || !P.source.src || img.src === P.source.src) return;
+    if (P.loading || !P.source || !P.source.src) return;
+    const back = P.imgs[1 - P.front];
+    if (P.imgs[P.front].src === P.source.src) return;
     P.loading = true;
-    img.src = P.source.src;
+    back.src = P.source.src;
+    back.decode().then(() => {
+      P.front = 1 - P.front;
+      show();
+      P.shown += 1;
+      send(CFG.ack, P.shown);
+    }, () => {}).finally(() => { P.loading = false; next(); });
   };
-  img.onload = () => { P.loading = false; P.shown += 1; send(CFG.ack, P.shown); next(); };
-  img.onerror = () => { P.loading = false; next(); };
   const watch = new MutationObserver(next);
   const find = () => {  // the transport: the GUI image under its label (hidden here)
     if (P.source && P.source.isConnected) return;
     for (const g of document.querySelectorAll('img')) {
       const box = g.parentElement && g.parentElement.parentElement;
-      if (g === img || !box || !box.textContent.startsWith(CFG.label)) continue;
+      if (g.dataset.hvfcCamera || !box || !box.textContent.startsWith(CFG.label)) continue;
       box.style.display = 'none';
       P.source = g;
       watch.disconnect();
@@ -84,7 +97,7 @@ PAGE_SCRIPT = """(() => {
   };
   P.timer = setInterval(find, 500);
   find();
-  img.addEventListener('click', (e) => {  // the image pixel under the pointer
+  P.imgs.forEach((img) => img.addEventListener('click', (e) => {  // the pixel clicked
     const W = img.naturalWidth, H = img.naturalHeight;
     if (!W || !H) return;
     const r = img.getBoundingClientRect();
@@ -93,11 +106,11 @@ PAGE_SCRIPT = """(() => {
     const v = (e.clientY - r.top - 0.5 * (r.height - s * H)) / s - 0.5;
     P.clicks += 1;
     send(CFG.click, [u, v, P.clicks]);
-  });
+  }));
   P.enter = () => {
     if (P.active) return;
     P.active = true;
-    img.style.display = '';
+    show();
     m.canvas.style.visibility = 'hidden';
     root.setFrameloop('never');  // nothing drawn; the messages still applied:
     P.drain = setInterval(() => { if (m.drainMessageQueue) m.drainMessageQueue(); },
@@ -108,7 +121,7 @@ PAGE_SCRIPT = """(() => {
     P.active = false;
     clearInterval(P.drain);
     P.drain = null;
-    img.style.display = 'none';
+    show();
     m.canvas.style.visibility = '';
     root.setFrameloop('demand');
     m.requestRender();
