@@ -117,3 +117,42 @@ def test_display_frames_come_when_asked_with_a_recent_depth_image(loop):
         assert frame(False).depth is None  # old, and nobody asked
     finally:
         r.stop()
+
+
+def test_a_loop_behind_real_time_renders_fewer_display_frames(loop):
+    """The loop comes first: while it is more than FRAME_MAX_LAG behind wall-clock time a
+    wanted display frame waits. At half real time the lag climbs to MAX_LAG (100 ms), is
+    dropped, and climbs again: frames only in the first 30 ms of each climb (~1 in 6 of
+    the requests, where every request is served when it keeps up)."""
+    tick = loop.tick
+
+    def slow_tick():  # 2 ms of wall clock per 1 ms of simulated time
+        t = time.perf_counter()
+        tick()
+        while time.perf_counter() - t < 0.002:
+            pass
+
+    r = RealtimeRunner(loop)
+    r.start()
+    try:
+        time.sleep(0.5)
+        loop.tick = slow_tick
+        time.sleep(0.5)
+        seq = r.latest().image_seq
+        for _ in range(20):  # a page asking, again and again, for 1 s
+            r.want_frame()
+            time.sleep(0.05)
+        assert r.latest().behind
+        behind = r.latest().image_seq - seq
+        assert behind <= 8, behind  # of 20 asked
+        loop.tick = tick
+        time.sleep(1.5)
+        seq = r.latest().image_seq
+        for _ in range(20):  # the same requests, the loop in real time
+            r.want_frame()
+            time.sleep(0.05)
+        kept = r.latest().image_seq - seq
+        print(f"frames for 20 requests: {behind} behind real time, {kept} in it")
+        assert kept >= 15, (behind, kept)
+    finally:
+        r.stop()

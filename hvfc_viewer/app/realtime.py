@@ -11,7 +11,9 @@ more full frames than the pages take (vision may read a small window only). A re
 draws the 3D overlays into the image (a camera view) asks for its depth image too, at
 1/DEPTH_SCALE of its resolution, rendered again when it is DEPTH_MAX_AGE old (the loop's
 thread pays for them: a display frame 9.5-11 ms, a depth image at half resolution 5-5.7 ms,
-at a quarter 3.4; the first line of benchmarks/bench_server.py).
+at a quarter 3.4; the first line of benchmarks/bench_server.py). The loop comes first: while
+it is more than FRAME_MAX_LAG behind wall-clock time, a wanted frame waits for a later
+publication (the pages then get fewer images, the loop keeps real time).
 
 Pacing: simulated time follows wall-clock time. When the machine cannot keep up, the
 runner drops the deficit (it runs slower than real time instead of bursting to catch up)
@@ -33,6 +35,7 @@ MAX_LAG = 0.1  # [s] behind wall clock by more than this: drop the deficit
 RTF_WINDOW = 1.0  # [s] wall-clock window of the real-time-factor estimate
 DEPTH_SCALE = 4  # the display frame's depth image at a quarter of its resolution
 DEPTH_MAX_AGE = 0.1  # [s] simulated: a depth image is used for frames up to this much newer
+FRAME_MAX_LAG = 0.03  # [s] behind wall clock by more than this: no display frame rendered yet
 
 
 @dataclass(frozen=True)
@@ -169,7 +172,7 @@ class RealtimeRunner:
         plant = self.loop.plant
         return plant.data.xipos[plant.model.body(self._grab_link).id].copy()
 
-    def _publish(self, now: float) -> None:
+    def _publish(self, now: float, lag: float = 0.0) -> None:
         loop = self.loop
         snap = loop.snapshot()
         if snap is None:
@@ -177,7 +180,7 @@ class RealtimeRunner:
         d = loop.plant.data
         dist = loop.plant.disturbance()
         force = dist[1] if dist is not None and self._spring is not None else np.zeros(3)
-        if self._frame_wanted.is_set():
+        if self._frame_wanted.is_set() and lag < FRAME_MAX_LAG:  # else: at a later one
             self._frame_wanted.clear()
             depth, self._depth_wanted = self._depth_wanted, False
             t = loop.plant.time
@@ -249,7 +252,7 @@ class RealtimeRunner:
             while self._rtf_samples and now - self._rtf_samples[0][0] > RTF_WINDOW:
                 self._rtf_samples.popleft()
             if now >= next_publish:
-                self._publish(now)
+                self._publish(now, lag if self.realtime else 0.0)
                 next_publish = now + self.publish_period
             if self.realtime:
                 ahead = loop.plant.time - (sim0 + (time.perf_counter() - wall0))
