@@ -15,6 +15,16 @@ def loop():
     return Loop(scenario_from_dict({"duration": 60.0}), vision="project", log=False)
 
 
+def slowed(tick):
+    """`tick` made to take 2 ms of wall clock per 1 ms of simulated time."""
+    def slow_tick():
+        t = time.perf_counter()
+        tick()
+        while time.perf_counter() - t < 0.002:
+            pass
+    return slow_tick
+
+
 def test_runs_at_real_time(loop):
     r = RealtimeRunner(loop)
     r.start()
@@ -30,13 +40,7 @@ def test_runs_at_real_time(loop):
 
 
 def test_a_machine_too_slow_runs_slower_than_real_time_and_says_so(loop):
-    tick = loop.tick
-
-    def slow_tick():  # 2 ms of wall clock per 1 ms of simulated time
-        t = time.perf_counter()
-        tick()
-        while time.perf_counter() - t < 0.002:
-            pass
+    tick, slow_tick = loop.tick, slowed(loop.tick)
 
     loop.tick = slow_tick
     r = RealtimeRunner(loop)
@@ -124,13 +128,7 @@ def test_a_loop_behind_real_time_renders_fewer_display_frames(loop):
     wanted display frame waits. At half real time the lag climbs to MAX_LAG (100 ms), is
     dropped, and climbs again: frames only in the first 30 ms of each climb (~1 in 6 of
     the requests, where every request is served when it keeps up)."""
-    tick = loop.tick
-
-    def slow_tick():  # 2 ms of wall clock per 1 ms of simulated time
-        t = time.perf_counter()
-        tick()
-        while time.perf_counter() - t < 0.002:
-            pass
+    tick, slow_tick = loop.tick, slowed(loop.tick)
 
     r = RealtimeRunner(loop)
     r.start()
