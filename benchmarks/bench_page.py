@@ -13,8 +13,10 @@ shadows, the environment map, the camera view) as a user's page would get it. Th
 is loaded with viser's `?fixedDpr=0.75` so that every variant draws the same pixels
 (viser lowers a slow page's pixel ratio by itself, to 0.75 here, at a moment of its
 choosing); `--dpr` adds the page as served at other pixel ratios (which the server cannot
-set). Prints one line per variant, with the machine's load average: other work on the same
-cores slows every figure.
+set). At the end, each ratio is measured twice: as served (on a software renderer the page
+makes its canvas without multisampling: app/software_gl.py) and with `?msaa=1`, the
+canvas multisampled as viser makes it. Prints one line per variant, with the machine's
+load average: other work on the same cores slows every figure.
 """
 
 from __future__ import annotations
@@ -33,6 +35,7 @@ import page_probe  # noqa: E402
 from viser_client import free_port  # noqa: E402
 
 from hvfc_viewer.app.page import IMAGE_NODE, App  # noqa: E402
+from hvfc_viewer.app.software_gl import MSAA_QUERY  # noqa: E402
 from hvfc_viewer.app.views import CAMERA_VIEW_LABEL  # noqa: E402
 
 # Median time between WebGL frames while the page draws continuously.
@@ -149,18 +152,18 @@ def main() -> None:
             report("with viser's default environment map", cost(page))
             app.server.scene.configure_environment_map(hdri=None)
             page.get_by_role("button", name=CAMERA_VIEW_LABEL).click()
+            time.sleep(2.0)  # the camera view is a picture: the 3D scene is not drawn at all
+            f0 = page_probe.read(page)["frames"]
             time.sleep(2.0)
-            report("camera view", cost(page))
-            for name in ("/gizmo", "/line_of_sight"):
-                set_visible(app, [name], False)
-                time.sleep(0.5)
-                report(f"camera view without {name}", cost(page))
-                set_visible(app, [name], True)
+            print(f"{W}x{H} camera view: {page_probe.read(page)['frames'] - f0} WebGL frames "
+                  f"in 2 s (the 3D scene paused under the picture)", flush=True)
             ctx.close()
-            for dpr in args.dpr:
-                ctx, page = open_page(f"?fixedDpr={dpr}")
-                report(f"the page as served, ?fixedDpr={dpr}", cost(page))
-                ctx.close()
+            for dpr in [args.fixed_dpr, *args.dpr]:
+                for query in (f"?fixedDpr={dpr}", f"?fixedDpr={dpr}&{MSAA_QUERY}"):
+                    ctx, page = open_page(query)
+                    cost(page)  # warm-up
+                    report(f"the page as served, {query}", cost(page))
+                    ctx.close()
             browser.close()
     finally:
         app.stop()

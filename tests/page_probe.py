@@ -10,7 +10,7 @@ that the user sees changes.
   frame; for a DOM <img> its decoded `src` at a browser frame.
 `read(page)` returns those counts and the elapsed time; `rates(a, b)` turns two readings
 into per-second figures. `open_page(page, url)` loads a page and waits until it has chosen
-its pixel ratio (without a GPU it reloads itself at a lower one: app/software_gl.py).
+its pixel ratio (without a GPU it takes a lower one: app/software_gl.py).
 """
 
 from __future__ import annotations
@@ -84,10 +84,11 @@ GL_STATE_JS = "() => window.__hvfcGl || null"
 
 
 def open_page(page, url: str, timeout_s: float = 60.0) -> dict:
-    """Load `url` and wait until the page has settled on its pixel ratio: the server's
+    """Load `url` and wait until the page has settled on its pixel ratio: the page's head
     script has looked at its WebGL renderer and, on a software one with no `fixedDpr` in
-    the URL, reloaded it at the lighter page's. Returns what the script found
-    ({renderer, software, switching})."""
+    the URL, put the lighter page's in it (a page without that script is reloaded by the
+    server's connect-time one). Returns what the script found ({renderer, software,
+    switching, msaa, early})."""
     from playwright.sync_api import Error as PlaywrightError
 
     page.goto(url)

@@ -1,14 +1,17 @@
 """The web app, headless: a websocket client speaking viser's protocol drives the server."""
 
 import contextlib
+import gzip
 import math
 import socket
 import threading
 import time
+import urllib.request
 
 import cv2
 import numpy as np
 import pytest
+import viser
 import viser.transforms as vtf
 from conftest import wait_until
 from viser_client import ViserTestClient, free_port, matching
@@ -17,6 +20,7 @@ from hvfc_viewer.app.camera_picture import ACK_LABEL, CLICK_LABEL, PICTURE_LABEL
 from hvfc_viewer.app.camera_view import Letterbox
 from hvfc_viewer.app.page import IMAGE_NODE, App
 from hvfc_viewer.app.picture_overlays import ZETA_RGB
+from hvfc_viewer.app.software_gl import HEAD_JS, HEAD_MARK
 from hvfc_viewer.app.views import CAMERA_VIEW_LABEL, ORBIT_VIEW_LABEL, PIP_SIZES
 from hvfc_viewer.rig.robot import JOINT_SPEED_LIMITS
 
@@ -87,6 +91,25 @@ def test_scene_and_camera_image_arrive_and_keep_updating(app, client):
     mark = client.mark()
     client.wait_for(matching("SetPositionMessage", name="/robot/panda_link5"), since=mark,
                     timeout=5.0)
+
+
+def test_the_page_runs_its_head_script_before_viser_and_viser_is_left_as_it_was(app):
+    """The served page is viser's client with HEAD_JS first in its <head> (before viser's
+    own script), plain or gzipped; the server class viser builds with is its own again."""
+    for encoding in ("identity", "gzip"):
+        request = urllib.request.Request(f"http://127.0.0.1:{app.port}/?fixedDpr=1",
+                                         headers={"Accept-Encoding": encoding})
+        with urllib.request.urlopen(request, timeout=10) as response:
+            body = response.read()
+            assert response.headers.get("Content-Encoding") == encoding
+        html = (gzip.decompress(body) if encoding == "gzip" else body).decode("utf-8")
+        ours = html.index(f"<script {HEAD_MARK}>")
+        assert html.index("<script", ours + 1) > ours + len(HEAD_JS)  # viser's comes after
+        assert html.index("<head>") < ours < html.index("</head>")
+        assert HEAD_JS in html
+    stock = viser.infra.WebsockServer
+    assert stock.__module__.startswith("viser.") and stock.__name__ == "WebsockServer"
+    assert type(app.server._websock_server).__mro__[1] is stock  # ours, a subclass of it
 
 
 def test_click_on_image_sets_the_target_pixel(app, client_view):

@@ -21,7 +21,12 @@ from hvfc_viewer.app.camera_view import Letterbox
 from hvfc_viewer.app.controls import start_ellipse
 from hvfc_viewer.app.page import IMAGE_NODE, App
 from hvfc_viewer.app.picture_overlays import ZETA_RGB
-from hvfc_viewer.app.software_gl import FULL_PAGE_QUERY, LIGHT_PAGE_QUERY, LIGHT_PIXEL_RATIO
+from hvfc_viewer.app.software_gl import (
+    FULL_PAGE_QUERY,
+    LIGHT_PAGE_QUERY,
+    LIGHT_PIXEL_RATIO,
+    MSAA_QUERY,
+)
 from hvfc_viewer.app.views import CAMERA_VIEW_LABEL, ORBIT_VIEW_LABEL
 
 IN_CI = os.environ.get("CI", "").lower() == "true"
@@ -329,18 +334,26 @@ CANVAS_RATIO_JS = """() => { const c = window.__viserMutable.canvas;
   return c.width / c.getBoundingClientRect().width; }"""
 
 
+CANVAS_MSAA_JS = """() => { const c = window.__viserMutable.canvas;
+  const gl = c.getContext('webgl2') || c.getContext('webgl');
+  return gl.getContextAttributes().antialias; }"""
+
+
 def test_a_page_without_a_gpu_switches_itself_to_the_lighter_page(session):
-    """Chromium here draws with software WebGL (SwiftShader): the plain URL reloads itself at
-    pixel ratio 0.5 (viser's fixedDpr; its own adaptive ratio stops at 0.75), whose canvas
-    has 0.5 drawing-buffer pixels per CSS pixel and shows the camera image. A URL that names
-    a ratio keeps it (`?fixedDpr=1`, every pixel), and the panel's link leads to the lighter
-    page from there."""
+    """Chromium here draws with software WebGL (SwiftShader). The page's head script, run
+    before viser's client, puts the plain URL at pixel ratio 0.5 (viser's fixedDpr; its own
+    adaptive ratio stops at 0.75) without a reload, and has viser's 3D canvas made without
+    multisampling; the canvas has 0.5 drawing-buffer pixels per CSS pixel and shows the
+    camera image. A URL that names a ratio keeps it (`?fixedDpr=1`, every pixel), the
+    panel's link leads to the lighter page from there, and `?msaa=1` keeps multisampling."""
     app, browser, page, _view = session  # the session's page was opened at the plain URL
     state = page.evaluate(page_probe.GL_STATE_JS)
     assert state["software"] and not state["switching"], state
+    assert state["early"] and not state["msaa"], state  # the head script ran, not the reload
     assert "SwiftShader" in state["renderer"]
     assert page.url.endswith("/" + LIGHT_PAGE_QUERY)
     assert page.evaluate(CANVAS_RATIO_JS) == pytest.approx(LIGHT_PIXEL_RATIO, abs=0.01)
+    assert page.evaluate(CANVAS_MSAA_JS) is False
     context = browser.new_context(viewport=VIEWPORT)
     try:
         full = context.new_page()
@@ -350,6 +363,7 @@ def test_a_page_without_a_gpu_switches_itself_to_the_lighter_page(session):
         page_probe.install(full, IMAGE_NODE)
         full.wait_for_function("() => window.__hvfcProbe.changes > 2", timeout=60000)
         assert full.evaluate(CANVAS_RATIO_JS) == pytest.approx(1.0, abs=0.01)
+        assert full.evaluate(CANVAS_MSAA_JS) is False
         link = full.get_by_role("link", name="lighter page")
         link.wait_for(timeout=30000)
         assert link.get_attribute("href") == LIGHT_PAGE_QUERY
@@ -358,6 +372,11 @@ def test_a_page_without_a_gpu_switches_itself_to_the_lighter_page(session):
         page_probe.install(full, IMAGE_NODE)
         full.wait_for_function("() => window.__hvfcProbe.changes > 2", timeout=60000)
         assert full.evaluate(CANVAS_RATIO_JS) == pytest.approx(LIGHT_PIXEL_RATIO, abs=0.01)
+        state = page_probe.open_page(full, f"http://127.0.0.1:{app.port}/?{MSAA_QUERY}")
+        assert state["early"] and state["msaa"], state
+        assert full.url.endswith(f"/?{MSAA_QUERY}&{LIGHT_PAGE_QUERY[1:]}")
+        page_probe.install(full, IMAGE_NODE)
+        assert full.evaluate(CANVAS_MSAA_JS) is True
     finally:
         context.close()
 

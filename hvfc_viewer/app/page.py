@@ -33,7 +33,7 @@ from .plots import Plots
 from .realtime import RealtimeRunner, serve_until_interrupted
 from .recorder import DEFAULT_ROOT as DEFAULT_RECORDS
 from .recorder import Recorder
-from .software_gl import LIGHT_PAGE_QUERY
+from .software_gl import LIGHT_PAGE_QUERY, viser_server
 from .views import IMAGE_NODE, Views
 
 __all__ = ["IMAGE_NODE", "App", "serve"]
@@ -63,7 +63,7 @@ class App:
         self.loop = Loop(self.scenario, vision="render", plant=plant, log=False,
                          readout="window")
         self.runner = RealtimeRunner(self.loop, realtime=realtime)
-        self.server = viser.ViserServer(host=host, port=port, verbose=False)
+        self.server = viser_server(host, port)  # viser's page, lighter without a GPU
         self.port = self.server.get_port()
         # The controls beside the 3D canvas, not over it: the picture-in-picture image and
         # the scene stay in view, and a narrower canvas is cheaper to draw.

@@ -27,7 +27,7 @@ from ..study.playback import Playback
 from .mirror import PATH_SECONDS, draw_overlays
 from .realtime import serve_until_interrupted
 from .replay_scene import ReplayPlots, ReplayScene
-from .software_gl import lighten_if_software
+from .software_gl import lighten_if_software, viser_server
 
 SPEEDS = {"0.25x": 0.25, "0.5x": 0.5, "1x": 1.0, "2x": 2.0, "4x": 4.0}
 STEP_S = 0.1  # [s] the long step
@@ -46,7 +46,7 @@ class ReplayPage:
         # the recent pixel path the live page draws (PATH_SECONDS), in camera frames
         self._path_frames = max(1, round(PATH_SECONDS * self.playback.scenario.scene.camera.fps))
         pb = self.playback
-        self.server = viser.ViserServer(host=host, port=port, verbose=False)
+        self.server = viser_server(host, port)  # viser's page, lighter without a GPU
         self.port = self.server.get_port()
         self.server.on_client_connect(lighten_if_software)  # no GPU: a lower pixel ratio
         self.scene = ReplayScene(self.server, pb)

@@ -14,9 +14,25 @@ LIGHT_PAGE_QUERY. A browser with a GPU is left as it is, and a URL that names a 
 keeps it: `?fixedDpr=1` is the full resolution on any machine. The script leaves what it
 found in `window.__hvfcGl` ({renderer, software, switching}), for tests and for a curious
 user's console.
+
+That script comes once the page has started, so it can only reload it. The pages this
+package serves (`viser_server`) run a script of their own before viser's client starts
+(HEAD_JS, in the page's `<head>`), which does the same without the reload, and one more
+thing the server could not do at all: on a software renderer it creates the 3D canvas
+without multisampling (viser asks for `antialias`). Rasterised on the CPU, a multisampled
+frame costs about twice as much: the 3D view at 1280x800 drew 52-57 frames a second without
+it against 30-36 with it, in alternating runs (README). `?msaa=1` keeps multisampling; a
+browser with a GPU is left as it is. Then the page's state says `early: true` and the
+connect-time script has nothing left to do.
 """
 
 from __future__ import annotations
+
+import hashlib
+import os
+import pathlib
+import tempfile
+import threading
 
 import viser
 from viser import _messages
@@ -28,6 +44,7 @@ FULL_PAGE_QUERY = "?fixedDpr=1"
 SOFTWARE_RENDERERS = ("SwiftShader", "llvmpipe", "softpipe", "Software", "Basic Render")
 
 SWITCH_JS = """(() => {
+  if (window.__hvfcGl && window.__hvfcGl.early) return;  // HEAD_JS has seen to it
   const query = new URLSearchParams(location.search);
   let renderer = '';
   try {
@@ -49,6 +66,43 @@ SWITCH_JS = """(() => {
   }
 })();""".replace("PATTERN", "|".join(SOFTWARE_RENDERERS)).replace("RATIO", f"{LIGHT_PIXEL_RATIO:g}")
 
+# Run in the page's <head>, before viser's client: the pixel ratio set in the URL without a
+# reload, and a WebGL canvas without multisampling, on a software renderer.
+HEAD_JS = """(() => {
+  const query = new URLSearchParams(location.search);
+  let renderer = '';
+  try {
+    const canvas = document.createElement('canvas');
+    const gl = canvas.getContext('webgl2') || canvas.getContext('webgl');
+    if (gl) {
+      const info = gl.getExtension('WEBGL_debug_renderer_info');
+      renderer = String(gl.getParameter(info ? info.UNMASKED_RENDERER_WEBGL : gl.RENDERER));
+      const lose = gl.getExtension('WEBGL_lose_context');
+      if (lose) lose.loseContext();
+    }
+  } catch (err) { renderer = ''; }
+  const software = /PATTERN/i.test(renderer);
+  const msaa = !software || query.get('msaa') === '1';
+  if (software && !query.has('fixedDpr')) {
+    query.set('fixedDpr', 'RATIO');
+    history.replaceState(history.state, '',
+                         location.pathname + '?' + query.toString() + location.hash);
+  }
+  if (!msaa) {
+    const getContext = HTMLCanvasElement.prototype.getContext;
+    HTMLCanvasElement.prototype.getContext = function (type, attributes) {
+      if (type === 'webgl2' || type === 'webgl') {
+        attributes = Object.assign({}, attributes, {antialias: false});
+      }
+      return getContext.call(this, type, attributes);
+    };
+  }
+  window.__hvfcGl = {renderer: renderer, software: software, switching: false,
+                     msaa: msaa, early: true};
+})();""".replace("PATTERN", "|".join(SOFTWARE_RENDERERS)).replace("RATIO", f"{LIGHT_PIXEL_RATIO:g}")
+HEAD_MARK = 'data-hvfc="software-gl"'  # the script tag's attribute: tests look for it
+MSAA_QUERY = "msaa=1"  # keeps a software renderer's multisampling
+
 LIGHT_PAGE_NOTE = (
     f"Without a GPU this page switches itself to pixel ratio {LIGHT_PIXEL_RATIO:g} (the "
     f"[lighter page]({LIGHT_PAGE_QUERY})): it shows the camera image more often. "
@@ -63,3 +117,51 @@ def lighten_if_software(client: viser.ClientHandle) -> bool:
         return False
     connection.queue_message(_messages.RunJavascriptMessage(source=SWITCH_JS))
     return True
+
+
+_patch_lock = threading.Lock()
+
+
+def client_root() -> pathlib.Path | None:
+    """A folder holding viser's client page with HEAD_JS first in its `<head>` (written once
+    per viser build to the temporary folder), or None where that page has no `<head>`."""
+    stock = pathlib.Path(viser.__file__).parent / "client" / "build" / "index.html"
+    html = stock.read_text(encoding="utf-8")
+    if "<head>" not in html:
+        return None
+    page = html.replace("<head>", f"<head><script {HEAD_MARK}>{HEAD_JS}</script>", 1)
+    digest = hashlib.sha256(page.encode()).hexdigest()[:16]
+    root = pathlib.Path(tempfile.gettempdir()) / f"hvfc_viewer-{os.getuid()}-client-{digest}"
+    if not (root / "index.html").is_file():
+        root.mkdir(parents=True, exist_ok=True)
+        part = root / f"index.html.{os.getpid()}.{threading.get_ident()}"
+        part.write_text(page, encoding="utf-8")
+        part.replace(root / "index.html")  # atomic: another server may be writing it too
+    return root
+
+
+def viser_server(host: str, port: int) -> viser.ViserServer:
+    """A `viser.ViserServer` whose page is viser's own with HEAD_JS run first.
+
+    viser serves its client from a folder it names when it builds its websocket server and
+    has no option for another; so, while this builds the server, viser's websocket server
+    class is a subclass that names `client_root()` instead. Where that page cannot be made
+    (a viser whose page has no `<head>`), the server is viser's as it is, and the
+    connect-time script still lowers the pixel ratio."""
+    root = client_root()
+    if root is None:
+        return viser.ViserServer(host=host, port=port, verbose=False)
+    stock = viser.infra.WebsockServer
+
+    class _WithHeadScript(stock):
+        def __init__(self, *args, **kwargs):
+            if kwargs.get("http_server_root") is not None:
+                kwargs["http_server_root"] = root
+            super().__init__(*args, **kwargs)
+
+    with _patch_lock:
+        viser.infra.WebsockServer = _WithHeadScript
+        try:
+            return viser.ViserServer(host=host, port=port, verbose=False)
+        finally:
+            viser.infra.WebsockServer = stock
