@@ -19,11 +19,13 @@ That script comes once the page has started, so it can only reload it. The pages
 package serves (`viser_server`) run a script of their own before viser's client starts
 (HEAD_JS, in the page's `<head>`), which does the same without the reload, and one more
 thing the server could not do at all: on a software renderer it creates the 3D canvas
-without multisampling (viser asks for `antialias`). Rasterised on the CPU, a multisampled
-frame costs about twice as much: the 3D view at 1280x800 drew 52-57 frames a second without
-it against 30-36 with it, in alternating runs (README). `?msaa=1` keeps multisampling; a
-browser with a GPU is left as it is. Then the page's state says `early: true` and the
-connect-time script has nothing left to do.
+without multisampling (viser's client asks for it, react-three-fiber's default). Rasterised on
+the CPU, a multisampled frame costs a third more of the GPU process's time at pixel ratio 0.5
+(24.8 ms against 17.2, `benchmarks/bench_page.py`); beside the simulation the 3D view at
+1280x800 drew 40-49 frames a second without it against 24-28 with it, and showed 13.1-14.3
+camera images a second against 11.1-12.8 (3 alternating runs, README). `?msaa=1` keeps
+multisampling; a browser with a GPU is left as it is. The page's state then says
+`early: true`, and the connect-time script has nothing left to do.
 """
 
 from __future__ import annotations
