@@ -45,10 +45,8 @@ FULL_PAGE_QUERY = "?fixedDpr=1"
 # Renderer names (WEBGL_debug_renderer_info) of rasterisers that run on the CPU.
 SOFTWARE_RENDERERS = ("SwiftShader", "llvmpipe", "softpipe", "Software", "Basic Render")
 
-SWITCH_JS = """(() => {
-  if (window.__hvfcGl && window.__hvfcGl.early) return;  // HEAD_JS has seen to it
-  const query = new URLSearchParams(location.search);
-  let renderer = '';
+# Sets `renderer` (the WebGL renderer's name, from a throwaway canvas) and `software`.
+RENDERER_JS = """  let renderer = '';
   try {
     const canvas = document.createElement('canvas');
     const gl = canvas.getContext('webgl2') || canvas.getContext('webgl');
@@ -59,31 +57,25 @@ SWITCH_JS = """(() => {
       if (lose) lose.loseContext();
     }
   } catch (err) { renderer = ''; }
-  const software = /PATTERN/i.test(renderer);
+  const software = /PATTERN/i.test(renderer);""".replace("PATTERN", "|".join(SOFTWARE_RENDERERS))
+
+SWITCH_JS = """(() => {
+  if (window.__hvfcGl && window.__hvfcGl.early) return;  // HEAD_JS has seen to it
+  const query = new URLSearchParams(location.search);
+RENDERER
   const switching = software && !query.has('fixedDpr');
   window.__hvfcGl = {renderer: renderer, software: software, switching: switching};
   if (switching) {
     query.set('fixedDpr', 'RATIO');
     location.replace(location.pathname + '?' + query.toString() + location.hash);
   }
-})();""".replace("PATTERN", "|".join(SOFTWARE_RENDERERS)).replace("RATIO", f"{LIGHT_PIXEL_RATIO:g}")
+})();""".replace("RENDERER", RENDERER_JS).replace("RATIO", f"{LIGHT_PIXEL_RATIO:g}")
 
 # Run in the page's <head>, before viser's client: the pixel ratio set in the URL without a
 # reload, and a WebGL canvas without multisampling, on a software renderer.
 HEAD_JS = """(() => {
   const query = new URLSearchParams(location.search);
-  let renderer = '';
-  try {
-    const canvas = document.createElement('canvas');
-    const gl = canvas.getContext('webgl2') || canvas.getContext('webgl');
-    if (gl) {
-      const info = gl.getExtension('WEBGL_debug_renderer_info');
-      renderer = String(gl.getParameter(info ? info.UNMASKED_RENDERER_WEBGL : gl.RENDERER));
-      const lose = gl.getExtension('WEBGL_lose_context');
-      if (lose) lose.loseContext();
-    }
-  } catch (err) { renderer = ''; }
-  const software = /PATTERN/i.test(renderer);
+RENDERER
   const msaa = !software || query.get('msaa') === '1';
   if (software && !query.has('fixedDpr')) {
     query.set('fixedDpr', 'RATIO');
@@ -101,7 +93,7 @@ HEAD_JS = """(() => {
   }
   window.__hvfcGl = {renderer: renderer, software: software, switching: false,
                      msaa: msaa, early: true};
-})();""".replace("PATTERN", "|".join(SOFTWARE_RENDERERS)).replace("RATIO", f"{LIGHT_PIXEL_RATIO:g}")
+})();""".replace("RENDERER", RENDERER_JS).replace("RATIO", f"{LIGHT_PIXEL_RATIO:g}")
 HEAD_MARK = 'data-hvfc="software-gl"'  # the script tag's attribute: tests look for it
 MSAA_QUERY = "msaa=1"  # keeps a software renderer's multisampling
 
