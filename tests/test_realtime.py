@@ -110,14 +110,24 @@ def test_display_frames_come_when_asked_with_a_recent_depth_image(loop):
         first = frame(True)
         assert first.image.shape == (480, 640, 3)
         assert first.depth.shape == (480 // DEPTH_SCALE, 640 // DEPTH_SCALE)
-        near = [p for p in (frame(True), frame(True))
-                if p.snapshot.t - first.snapshot.t < DEPTH_MAX_AGE - 0.005]
+        assert first.depth_time == first.image_time  # rendered with it
+        # (the publication read may be a later one than the frame's: times are the frame's)
+        two = [frame(True), frame(True)]
+        near = [p for p in two if p.image_time - first.depth_time < DEPTH_MAX_AGE]
         assert near  # frames come at the publication rate (30 a second)
-        assert all(p.depth is first.depth for p in near)  # within DEPTH_MAX_AGE: reused
-        time.sleep(DEPTH_MAX_AGE + 0.05)
+        for p in near:  # within DEPTH_MAX_AGE: reused
+            assert p.depth is first.depth and p.depth_time == first.depth_time
+            assert p.image_time > first.image_time  # a new frame all the same
+        def past(t):  # simulated time, whatever the loop's pace
+            while r.latest().snapshot.t < t:
+                time.sleep(0.005)
+
+        newest = max((first, *two), key=lambda p: p.depth_time)  # the last depth rendered
+        past(newest.depth_time + DEPTH_MAX_AGE + 0.01)
         later = frame(True)
-        assert later.depth is not first.depth
-        time.sleep(DEPTH_MAX_AGE + 0.05)
+        assert later.depth is not newest.depth and later.depth_time == later.image_time
+        assert later.image_time - newest.depth_time >= DEPTH_MAX_AGE
+        past(later.depth_time + DEPTH_MAX_AGE + 0.01)
         assert frame(False).depth is None  # old, and nobody asked
     finally:
         r.stop()

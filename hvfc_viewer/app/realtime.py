@@ -46,7 +46,9 @@ class Published:
     snapshot: Snapshot
     image: np.ndarray | None  # the newest display frame (RGB, full), None before the first
     image_seq: int  # increases with every new display frame
+    image_time: float  # [s] simulated time the display frame was rendered at (-1: none yet)
     depth: np.ndarray | None  # [m] that frame's depth image (1/DEPTH_SCALE), if one was asked
+    depth_time: float  # [s] simulated time the depth image was rendered at (-1: none)
     body_pos: np.ndarray  # (nbody, 3) world positions of the MuJoCo bodies
     body_quat: np.ndarray  # (nbody, 4) wxyz
     grab_point: np.ndarray | None  # [m] world point the gizmo spring pulls (None: off)
@@ -198,7 +200,8 @@ class RealtimeRunner:
         self._seq += 1
         self._latest = Published(
             seq=self._seq, snapshot=snap, image=self._image, image_seq=self._image_seq,
-            depth=self._depth,
+            image_time=self._image_time if self._image is not None else -1.0,
+            depth=self._depth, depth_time=self._depth_time if self._depth is not None else -1.0,
             body_pos=d.xpos.copy(), body_quat=d.xquat.copy(), grab_point=self._grab_point(),
             rtf=self._rtf(), behind=self._behind, paused=self._paused, spring_force=force)
 
