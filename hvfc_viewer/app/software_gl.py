@@ -30,6 +30,7 @@ multisampling; a browser with a GPU is left as it is. The page's state then says
 
 from __future__ import annotations
 
+import getpass
 import hashlib
 import os
 import pathlib
@@ -125,7 +126,8 @@ def client_root() -> pathlib.Path | None:
         return None
     page = html.replace("<head>", f"<head><script {HEAD_MARK}>{HEAD_JS}</script>", 1)
     digest = hashlib.sha256(page.encode()).hexdigest()[:16]
-    root = pathlib.Path(tempfile.gettempdir()) / f"hvfc_viewer-{os.getuid()}-client-{digest}"
+    user = os.getuid() if hasattr(os, "getuid") else getpass.getuser()  # (no uid on Windows)
+    root = pathlib.Path(tempfile.gettempdir()) / f"hvfc_viewer-{user}-client-{digest}"
     if not (root / "index.html").is_file():
         root.mkdir(parents=True, exist_ok=True)
         part = root / f"index.html.{os.getpid()}.{threading.get_ident()}"
