@@ -3,6 +3,7 @@
 import contextlib
 import gzip
 import math
+import os
 import socket
 import threading
 import time
@@ -20,7 +21,7 @@ from hvfc_viewer.app.camera_picture import ACK_LABEL, CLICK_LABEL, PICTURE_LABEL
 from hvfc_viewer.app.camera_view import Letterbox
 from hvfc_viewer.app.page import IMAGE_NODE, App
 from hvfc_viewer.app.picture_overlays import ZETA_RGB
-from hvfc_viewer.app.software_gl import HEAD_JS, HEAD_MARK
+from hvfc_viewer.app.software_gl import HEAD_JS, HEAD_MARK, client_root
 from hvfc_viewer.app.views import CAMERA_VIEW_LABEL, ORBIT_VIEW_LABEL, PIP_SIZES
 from hvfc_viewer.rig.robot import JOINT_SPEED_LIMITS
 
@@ -107,6 +108,10 @@ def test_the_page_runs_its_head_script_before_viser_and_viser_is_left_as_it_was(
         assert html.index("<script", ours + 1) > ours + len(HEAD_JS)  # viser's comes after
         assert html.index("<head>") < ours < html.index("</head>")
         assert HEAD_JS in html
+    root = client_root()  # the process's own folder, the same for every server it builds
+    assert root == client_root() and (root / "index.html").read_text(encoding="utf-8") == html
+    if hasattr(os, "getuid"):
+        assert root.stat().st_uid == os.getuid() and root.stat().st_mode & 0o077 == 0
     stock = viser.infra.WebsockServer
     assert stock.__module__.startswith("viser.") and stock.__name__ == "WebsockServer"
     assert type(app.server._websock_server).__mro__[1] is stock  # ours, a subclass of it

@@ -30,10 +30,9 @@ multisampling; a browser with a GPU is left as it is. The page's state then says
 
 from __future__ import annotations
 
-import getpass
-import hashlib
-import os
+import atexit
 import pathlib
+import shutil
 import tempfile
 import threading
 
@@ -114,26 +113,30 @@ def lighten_if_software(client: viser.ClientHandle) -> bool:
     return True
 
 
-_patch_lock = threading.Lock()
+_patch_lock = threading.RLock()
+
+
+_client_root: pathlib.Path | None = None
 
 
 def client_root() -> pathlib.Path | None:
-    """A folder holding viser's client page with HEAD_JS first in its `<head>` (written once
-    per viser build to the temporary folder), or None where that page has no `<head>`."""
-    stock = pathlib.Path(viser.__file__).parent / "client" / "build" / "index.html"
-    html = stock.read_text(encoding="utf-8")
-    if "<head>" not in html:
-        return None
-    page = html.replace("<head>", f"<head><script {HEAD_MARK}>{HEAD_JS}</script>", 1)
-    digest = hashlib.sha256(page.encode()).hexdigest()[:16]
-    user = os.getuid() if hasattr(os, "getuid") else getpass.getuser()  # (no uid on Windows)
-    root = pathlib.Path(tempfile.gettempdir()) / f"hvfc_viewer-{user}-client-{digest}"
-    if not (root / "index.html").is_file():
-        root.mkdir(parents=True, exist_ok=True)
-        part = root / f"index.html.{os.getpid()}.{threading.get_ident()}"
-        part.write_text(page, encoding="utf-8")
-        part.replace(root / "index.html")  # atomic: another server may be writing it too
-    return root
+    """A folder holding viser's client page with HEAD_JS first in its `<head>`, or None
+    where that page has no `<head>`. The folder is this process's own (made private by
+    `tempfile.mkdtemp`, written once, removed at exit): no other user's file is served."""
+    global _client_root
+    with _patch_lock:
+        if _client_root is not None and (_client_root / "index.html").is_file():
+            return _client_root
+        stock = pathlib.Path(viser.__file__).parent / "client" / "build" / "index.html"
+        html = stock.read_text(encoding="utf-8")
+        if "<head>" not in html:
+            return None
+        root = pathlib.Path(tempfile.mkdtemp(prefix="hvfc_viewer-client-"))
+        atexit.register(shutil.rmtree, root, True)
+        page = html.replace("<head>", f"<head><script {HEAD_MARK}>{HEAD_JS}</script>", 1)
+        (root / "index.html").write_text(page, encoding="utf-8")
+        _client_root = root
+        return root
 
 
 def viser_server(host: str, port: int) -> viser.ViserServer:
