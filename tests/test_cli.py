@@ -70,3 +70,36 @@ def test_the_server_binds_loopback_unless_told_and_warns_when_told():
         proc.terminate()
         proc.wait(timeout=20)
         time.sleep(0.1)
+
+
+def test_serve_stops_cleanly_on_sigterm_and_leaves_no_temporary_folder(tmp_path):
+    """`hvfc serve` ends on SIGTERM as on Ctrl-C: the page stopped, exit status 0, and the
+    folder its page is served from (in the temporary folder) removed."""
+    import os
+    import signal
+    import socket
+    import time
+    import urllib.request
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    env = dict(os.environ, TMPDIR=str(tmp_path))
+    proc = subprocess.Popen([sys.executable, "-m", "hvfc_viewer.cli", "serve", "--port",
+                             str(port)], stdout=subprocess.PIPE, text=True, env=env)
+    try:
+        deadline = time.monotonic() + 120
+        for line in proc.stdout:
+            if line.startswith("hvfc_viewer: http"):
+                break
+            assert time.monotonic() < deadline, "no banner"
+        with urllib.request.urlopen(f"http://127.0.0.1:{port}/", timeout=10) as response:
+            assert response.status == 200
+        assert len(list(tmp_path.glob("hvfc_viewer-client-*"))) == 1
+        proc.send_signal(signal.SIGTERM)
+        assert proc.wait(timeout=30) == 0
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert list(tmp_path.glob("hvfc_viewer-client-*")) == []

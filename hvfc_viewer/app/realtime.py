@@ -23,6 +23,7 @@ and says so in `Published.behind`.
 from __future__ import annotations
 
 import collections
+import signal
 import threading
 import time
 from dataclasses import dataclass
@@ -263,9 +264,18 @@ class RealtimeRunner:
                     time.sleep(ahead)
 
 
+def _interrupt(_signum, _frame) -> None:
+    raise KeyboardInterrupt
+
+
 def serve_until_interrupted(page, banner: str) -> None:
-    """Print `banner`, then block until Ctrl-C and stop `page` (a started App or
-    ReplayPage: anything with `stop()`), whatever ends the wait."""
+    """Print `banner`, then block until Ctrl-C or SIGTERM (a `kill`, a service manager, a
+    container's stop) and stop `page` (a started App or ReplayPage: anything with
+    `stop()`), whatever ends the wait; the process then exits as after Ctrl-C, its exit
+    handlers run (the page's temporary folder removed)."""
+    previous = None
+    if threading.current_thread() is threading.main_thread():
+        previous = signal.signal(signal.SIGTERM, _interrupt)
     print(banner, flush=True)
     try:
         while True:
@@ -274,4 +284,6 @@ def serve_until_interrupted(page, banner: str) -> None:
         pass
     finally:
         page.stop()
+        if previous is not None:
+            signal.signal(signal.SIGTERM, previous)
 
