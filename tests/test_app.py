@@ -21,7 +21,7 @@ from hvfc_viewer.app.camera_picture import ACK_LABEL, CLICK_LABEL, PICTURE_LABEL
 from hvfc_viewer.app.camera_view import Letterbox
 from hvfc_viewer.app.page import IMAGE_NODE, App
 from hvfc_viewer.app.picture_overlays import ZETA_RGB
-from hvfc_viewer.app.software_gl import HEAD_JS, HEAD_MARK, client_root
+from hvfc_viewer.app.software_gl import HEAD_JS, HEAD_MARK, client_root, viser_server
 from hvfc_viewer.app.views import CAMERA_VIEW_LABEL, ORBIT_VIEW_LABEL, PIP_SIZES
 from hvfc_viewer.rig.robot import JOINT_SPEED_LIMITS
 
@@ -115,6 +115,33 @@ def test_the_page_runs_its_head_script_before_viser_and_viser_is_left_as_it_was(
     stock = viser.infra.WebsockServer
     assert stock.__module__.startswith("viser.") and stock.__name__ == "WebsockServer"
     assert type(app.server._websock_server).__mro__[1] is stock  # ours, a subclass of it
+
+
+def test_servers_built_at_once_all_serve_the_head_script_and_viser_keeps_its_class():
+    stock = viser.infra.WebsockServer
+    servers, errors = [], []
+
+    def build():
+        try:
+            servers.append(viser_server("127.0.0.1", free_port()))
+        except Exception as exc:  # noqa: BLE001
+            errors.append(exc)
+
+    threads = [threading.Thread(target=build) for _ in range(3)]
+    try:
+        for t in threads:
+            t.start()
+        for t in threads:
+            t.join(timeout=60)
+        assert not errors and len(servers) == 3
+        assert viser.infra.WebsockServer is stock
+        for server in servers:
+            with urllib.request.urlopen(f"http://127.0.0.1:{server.get_port()}/",
+                                        timeout=10) as response:
+                assert f"<script {HEAD_MARK}>".encode() in response.read()
+    finally:
+        for server in servers:
+            server.stop()
 
 
 def test_click_on_image_sets_the_target_pixel(app, client_view):

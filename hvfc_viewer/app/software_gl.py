@@ -113,9 +113,7 @@ def lighten_if_software(client: viser.ClientHandle) -> bool:
     return True
 
 
-_patch_lock = threading.RLock()
-
-
+_patch_lock = threading.RLock()  # the page folder's making, and viser's class swapped
 _client_root: pathlib.Path | None = None
 
 
@@ -150,15 +148,15 @@ def viser_server(host: str, port: int) -> viser.ViserServer:
     root = client_root()
     if root is None:
         return viser.ViserServer(host=host, port=port, verbose=False)
-    stock = viser.infra.WebsockServer
+    with _patch_lock:  # (another thread's server may be building: its swap is undone first)
+        stock = viser.infra.WebsockServer
 
-    class _WithHeadScript(stock):
-        def __init__(self, *args, **kwargs):
-            if kwargs.get("http_server_root") is not None:
-                kwargs["http_server_root"] = root
-            super().__init__(*args, **kwargs)
+        class _WithHeadScript(stock):
+            def __init__(self, *args, **kwargs):
+                if kwargs.get("http_server_root") is not None:
+                    kwargs["http_server_root"] = root
+                super().__init__(*args, **kwargs)
 
-    with _patch_lock:
         viser.infra.WebsockServer = _WithHeadScript
         try:
             return viser.ViserServer(host=host, port=port, verbose=False)
