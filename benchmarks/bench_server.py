@@ -6,6 +6,7 @@ the camera image it shows changes.
     python benchmarks/bench_server.py [--seconds 10] [--clients 1 4] [--browser]
                                       [--viewport 1280 800] [--views orbit camera] [--nice N]
                                       [--browser-clients 0] [--query '?fixedDpr=0.5']
+                                      [--round-trips N]
 
 Clients are headless websocket clients speaking viser's protocol (tests/viser_client.py).
 The chromium page (Debian's, headless, software WebGL) is measured in the page itself
@@ -16,7 +17,10 @@ The machine's load average is printed beside the figures: other work on the same
 changes them. `--nice N` runs chromium's threads at niceness N, so that the simulation,
 at the default priority, comes first on the shared cores. Without a GPU the page at the
 plain URL reloads itself at the lighter page's pixel ratio (app/software_gl.py); the line
-says which URL was measured, and `--query '?fixedDpr=1'` measures every pixel. In the
+says which URL was measured, and `--query '?fixedDpr=1'` measures every pixel; the page
+there also draws at most 15 frames a second, and `--query '?fps=0'` lifts that cap.
+`--round-trips N` sets the round trips a stream waits for after each image in the 3D view
+(app/views.py, PING_ROUND_TRIPS; before the cap it needed 2). In the
 camera view the page shows a picture (app/camera_picture.py) and draws no WebGL frame: its
 "frames/s" is 0 there. The first line gives what one image costs the server.
 """
@@ -37,6 +41,7 @@ import numpy as np  # noqa: E402
 import page_probe  # noqa: E402
 from viser_client import ViserTestClient, free_port  # noqa: E402
 
+from hvfc_viewer.app import views  # noqa: E402
 from hvfc_viewer.app.controls import start_ellipse  # noqa: E402
 from hvfc_viewer.app.page import IMAGE_NODE, App  # noqa: E402
 from hvfc_viewer.app.views import CAMERA_VIEW_LABEL  # noqa: E402
@@ -105,9 +110,11 @@ def measure(n_clients: int, seconds: float, view: str | None = None, nice: int =
         frames = [sum(1 for m in c.messages("SceneNodeUpdateMessage", since=mk)
                       if m["name"] == IMAGE_NODE and "_data" in m["updates"])
                   for c, mk in zip(clients, marks, strict=True)]
+        rt = f", {views.PING_ROUND_TRIPS} round trip(s) per image"
         who = " + ".join(([f"{n_clients} client(s)"] if n_clients else [])
                          + ([f"chromium {VIEWPORT[0]}x{VIEWPORT[1]} ({view} view"
-                             f"{f', nice {nice}' if nice else ''}{f', {query}' if query else ''})"]
+                             f"{f', nice {nice}' if nice else ''}{f', {query}' if query else ''}"
+                             f"{rt if view == 'orbit' else ''})"]
                             if view else []))
         line = (f"{who}: real-time factor {(s1 - s0) / (w1 - w0):.3f}, "
                 f"tick lateness p50 {np.percentile(lag, 50):.2f} ms, "
@@ -182,8 +189,14 @@ def main() -> None:
     ap.add_argument("--nice", type=int, default=0, help="chromium's niceness (0: as is)")
     ap.add_argument("--query", default="",
                     help="the page's URL query, e.g. '?fixedDpr=0.5' (viser's pixel ratio)")
+    ap.add_argument("--round-trips", type=int, default=views.PING_ROUND_TRIPS,
+                    help="round trips a 3D view's stream waits for after each image "
+                         f"(default {views.PING_ROUND_TRIPS})")
     args = ap.parse_args()
+    if args.round_trips < 1:
+        ap.error(f"--round-trips must be at least 1, not {args.round_trips}")
     VIEWPORT[:] = args.viewport
+    views.PING_ROUND_TRIPS = args.round_trips
     renders()
     for n in args.clients:
         measure(n, args.seconds)

@@ -56,8 +56,11 @@ PROBE_JS = """(imageNode) => {
     seen(glKey());
     if (prev) prev.apply(this, args);
   };
-  const raf = () => { P.rafs++; seen(domKey()); requestAnimationFrame(raf); };
-  requestAnimationFrame(raf);
+  // The browser's own frames, also where the page's head script paces the page's frames
+  // (a software renderer, app/software_gl.py): an <img> is shown at those.
+  const frame = window.__hvfcNativeRaf || window.requestAnimationFrame.bind(window);
+  const raf = () => { P.rafs++; seen(domKey()); frame(raf); };
+  frame(raf);
   return true;
 }"""
 

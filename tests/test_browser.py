@@ -22,10 +22,12 @@ from hvfc_viewer.app.controls import start_ellipse
 from hvfc_viewer.app.page import IMAGE_NODE, App
 from hvfc_viewer.app.picture_overlays import ZETA_RGB
 from hvfc_viewer.app.software_gl import (
+    FPS_QUERY,
     FULL_PAGE_QUERY,
     LIGHT_PAGE_QUERY,
     LIGHT_PIXEL_RATIO,
     MSAA_QUERY,
+    SOFTWARE_FPS,
 )
 from hvfc_viewer.app.views import CAMERA_VIEW_LABEL, ORBIT_VIEW_LABEL
 
@@ -34,11 +36,11 @@ ARTIFACTS = pathlib.Path(__file__).resolve().parent.parent / "artifacts"
 VIEWPORT = {"width": 1280, "height": 800}
 # Camera images shown a second, measured in the page: floors this machine meets. The
 # product goal is 10 a second. Measured here (benchmarks/bench_server.py --browser, README),
-# the page without a GPU, at the pixel ratio it switches itself to: the camera view (a
-# picture of the page, its 3D scene paused) 14.2-14.9 a second, at the stream's 15 a second
-# cap (this test: 14.6); the 3D view, where the panel is a texture of the 3D scene, 7.6-10.3
-# (this test: 8.8), and 4.5-6.5 at the full pixel ratio or when other work shares the cores.
-SHOWN_PER_SECOND_FLOOR = {"camera": 10.0, "orbit": 4.0}
+# the page without a GPU, at the pixel ratio it switches itself to and its frames paced at
+# SOFTWARE_FPS: the camera view (a picture of the page, its 3D scene paused) 13.0-14.9 a
+# second, at the stream's 15 a second cap; the 3D view, where the panel is a texture of the
+# 3D scene, 10.3-11.9 in a slow hour (unpaced, as before: 7.1-9.1) and 13-15 in a fast one.
+SHOWN_PER_SECOND_FLOOR = {"camera": 10.0, "orbit": 8.0}
 
 pytestmark = [pytest.mark.slow, pytest.mark.filterwarnings(
     "ignore:Queued a .* on a closed connection:UserWarning")]
@@ -338,6 +340,16 @@ CANVAS_MSAA_JS = """() => { const c = window.__viserMutable.canvas;
   const gl = c.getContext('webgl2') || c.getContext('webgl');
   return gl.getContextAttributes().antialias; }"""
 
+# The page's frames [1/s]: callbacks of the page's own requestAnimationFrame, over `ms`.
+PAGE_FRAMES_JS = """(ms) => new Promise((done) => {
+  let n = 0, t0 = null;
+  const f = (t) => { if (t0 === null) t0 = performance.now(); else n++;
+    if (performance.now() - t0 < ms) requestAnimationFrame(f);
+    else done({perSecond: 1000 * n / (performance.now() - t0),
+               paced: !/native code/.test(String(window.requestAnimationFrame))}); };
+  requestAnimationFrame(f);
+})"""
+
 
 def test_a_page_without_a_gpu_switches_itself_to_the_lighter_page(session):
     """Chromium here draws with software WebGL (SwiftShader). The page's head script, run
@@ -345,7 +357,8 @@ def test_a_page_without_a_gpu_switches_itself_to_the_lighter_page(session):
     adaptive ratio stops at 0.75) without a reload, and has viser's 3D canvas made without
     multisampling; the canvas has 0.5 drawing-buffer pixels per CSS pixel and shows the
     camera image. A URL that names a ratio keeps it (`?fixedDpr=1`, every pixel), the
-    panel's link leads to the lighter page from there, and `?msaa=1` keeps multisampling."""
+    panel's link leads to the lighter page from there, and `?msaa=1` keeps multisampling.
+    Its frames are paced: at most SOFTWARE_FPS a second, unless `?fps=0`."""
     app, browser, page, _view = session  # the session's page was opened at the plain URL
     state = page.evaluate(page_probe.GL_STATE_JS)
     assert state["software"] and not state["switching"], state
@@ -354,6 +367,9 @@ def test_a_page_without_a_gpu_switches_itself_to_the_lighter_page(session):
     assert page.url.endswith("/" + LIGHT_PAGE_QUERY)
     assert page.evaluate(CANVAS_RATIO_JS) == pytest.approx(LIGHT_PIXEL_RATIO, abs=0.01)
     assert page.evaluate(CANVAS_MSAA_JS) is False
+    assert state["fps"] == SOFTWARE_FPS, state
+    frames = page.evaluate(PAGE_FRAMES_JS, 3000)
+    assert frames["paced"] and frames["perSecond"] <= SOFTWARE_FPS + 0.5, frames
     context = browser.new_context(viewport=VIEWPORT)
     try:
         full = context.new_page()
@@ -377,6 +393,11 @@ def test_a_page_without_a_gpu_switches_itself_to_the_lighter_page(session):
         assert full.url.endswith(f"/?{MSAA_QUERY}&{LIGHT_PAGE_QUERY[1:]}")
         page_probe.install(full, IMAGE_NODE)
         assert full.evaluate(CANVAS_MSAA_JS) is True
+        state = page_probe.open_page(full, f"http://127.0.0.1:{app.port}/?{FPS_QUERY}")
+        assert state["fps"] == 0, state
+        assert full.url.endswith(f"/?{FPS_QUERY}&{LIGHT_PAGE_QUERY[1:]}")
+        page_probe.install(full, IMAGE_NODE)
+        assert not full.evaluate(PAGE_FRAMES_JS, 500)["paced"]  # the browser's own frames
     finally:
         context.close()
 

@@ -26,6 +26,19 @@ the CPU, a multisampled frame costs a third more of the GPU process's time at pi
 camera images a second against 11.1-12.8 (3 alternating runs, README). `?msaa=1` keeps
 multisampling; a browser with a GPU is left as it is. The page's state then says
 `early: true`, and the connect-time script has nothing left to do.
+
+On a software renderer the head script also paces the page's frames: the callbacks the
+page asks `requestAnimationFrame` for run together in one browser frame, at most
+SOFTWARE_FPS such frames a second (`?fps=N` sets the cap in any browser, `?fps=0` lifts
+it; the page's state says `fps`). Unpaced, the page draws as often as its frames let it,
+each frame takes the page's cores for tens of milliseconds, and the camera image, decoded
+in what time is left, is shown less often the more frames are drawn. Beside the
+simulation on the 2 cores, in a slow hour: unpaced the 3D view drew 17.7-22.5 frames a
+second, chromium took 1.12-1.14 cores and showed 7.1-9.1 camera images a second; paced at
+15, 13.6-14.1 frames, 0.94-0.98 cores, 10.3-11.9 images (with one round trip per image in
+views.py, where the unpaced page needed two; README). `window.__hvfcNativeRaf` is the
+browser's own `requestAnimationFrame`, for a probe that counts the browser's frames
+(tests/page_probe.py).
 """
 
 from __future__ import annotations
@@ -42,6 +55,9 @@ from viser import _messages
 LIGHT_PIXEL_RATIO = 0.5
 LIGHT_PAGE_QUERY = f"?fixedDpr={LIGHT_PIXEL_RATIO:g}"
 FULL_PAGE_QUERY = "?fixedDpr=1"
+SOFTWARE_FPS = 15  # [1/s] a software renderer's page draws at most this often (`?fps=N`)
+FRAME_SLACK_MS = 8  # [ms] half a 60 Hz browser frame: a paced frame is asked for that early
+FPS_QUERY = "fps=0"  # a page that draws as often as the browser lets it
 # Renderer names (WEBGL_debug_renderer_info) of rasterisers that run on the CPU.
 SOFTWARE_RENDERERS = ("SwiftShader", "llvmpipe", "softpipe", "Software", "Basic Render")
 
@@ -91,16 +107,47 @@ RENDERER
       return getContext.call(this, type, attributes);
     };
   }
+  // The page's frames paced (the module docstring): requestAnimationFrame's callbacks run
+  // together in one browser frame, at most `fps` such frames a second.
+  const asked = query.has('fps') ? Number(query.get('fps')) : NaN;
+  const fps = Number.isFinite(asked) && asked >= 0 ? asked : (software ? FPS : 0);
+  if (fps > 0) {
+    const nativeRaf = window.__hvfcNativeRaf = window.requestAnimationFrame.bind(window);
+    const period = 1000 / fps;
+    let queue = new Map(), nextId = 1, pending = false, last = -Infinity;
+    const run = (t) => {
+      pending = false;
+      last = performance.now();
+      const due = queue;
+      queue = new Map();
+      for (const cb of due.values()) cb(t);
+    };
+    const schedule = () => {
+      if (pending) return;
+      pending = true;
+      const wait = last + period - performance.now() - SLACK;  // the browser frame after it
+      if (wait > 0) setTimeout(() => nativeRaf(run), wait); else nativeRaf(run);
+    };
+    window.requestAnimationFrame = (cb) => {
+      const id = nextId++;
+      queue.set(id, cb);
+      schedule();
+      return id;
+    };
+    window.cancelAnimationFrame = (id) => { queue.delete(id); };
+  }
   window.__hvfcGl = {renderer: renderer, software: software, switching: false,
-                     msaa: msaa, early: true};
-})();""".replace("RENDERER", RENDERER_JS).replace("RATIO", f"{LIGHT_PIXEL_RATIO:g}")
+                     msaa: msaa, early: true, fps: fps};
+})();""".replace("RENDERER", RENDERER_JS).replace("RATIO", f"{LIGHT_PIXEL_RATIO:g}") \
+    .replace("FPS", f"{SOFTWARE_FPS:g}").replace("SLACK", f"{FRAME_SLACK_MS:g}")
 HEAD_MARK = 'data-hvfc="software-gl"'  # the script tag's attribute: tests look for it
 MSAA_QUERY = "msaa=1"  # keeps a software renderer's multisampling
 
 LIGHT_PAGE_NOTE = (
     f"Without a GPU this page switches itself to pixel ratio {LIGHT_PIXEL_RATIO:g} (the "
     f"[lighter page]({LIGHT_PAGE_QUERY})): it shows the camera image more often. "
-    f"[Full resolution]({FULL_PAGE_QUERY}) keeps every pixel.")
+    f"[Full resolution]({FULL_PAGE_QUERY}) keeps every pixel. It also draws at most "
+    f"{SOFTWARE_FPS:g} frames a second; [unpaced](?{FPS_QUERY}) it draws as many as it can.")
 
 
 def lighten_if_software(client: viser.ClientHandle) -> bool:

@@ -10,8 +10,11 @@ that, every new one overtakes the previous and the picture freezes (measured: on
 second or less, whatever the send rate). So each browser gets the newest camera frame only
 once it could show the previous one: after sending a frame, its stream thread makes
 PING_ROUND_TRIPS round trips through the page's message queue (a localStorage read, which
-the page answers in the frame that takes it in), and only then sends the next. A page then
-shows about one new image every two frames.
+the page answers in the frame that takes it in), and only then sends the next. A page that
+draws without a GPU draws at most 15 frames a second (software_gl: its frames paced); one
+round trip then suffices, and it showed 10.3-11.9 images a second at 13.6-14.1 frames,
+where unpaced, with two round trips (one let each image overtake the last), it showed
+7.1-9.1 at 17.7-22.5 frames (README).
 
 The camera view shows the browser a picture rather than a texture (camera_picture): the
 camera image with the 3D scene's overlays drawn into it by the server (picture_overlays,
@@ -54,7 +57,7 @@ CAMERA_VIEW_LABEL = "camera view (through the eye-to-hand camera)"
 ORBIT_VIEW_LABEL = "3D view"
 PING_KEY = "hvfc_viewer.ping"
 PING_TIMEOUT = 2.0  # [s] a browser that does not answer gets the next frame anyway
-PING_ROUND_TRIPS = 2  # frames a page draws between two images (one lets each overtake)
+PING_ROUND_TRIPS = 1  # frames a page draws between two images (its frames paced: software_gl)
 MIN_IMAGE_PERIOD = 1.0 / 15.0  # [s] and at least this long (a fast page, a slow decode)
 JPEG_QUALITY = 85
 LIGHT_PAGE_ORDER = 1e6  # the lighter page's note: after every folder of the panel
