@@ -322,7 +322,8 @@ def test_the_camera_image_the_page_shows_changes_often(session, mode):
     rtf = (s1 - s0) / (w1 - w0)
     if mode == "camera":
         page.get_by_role("button", name=ORBIT_VIEW_LABEL).click()
-        wait_until(lambda: view.mode == "orbit", 10, "the 3D view")
+        # (once, in a slow hour, the switch took more than 10 s to reach the server)
+        wait_until(lambda: view.mode == "orbit", 30, "the 3D view")
     app.runner.submit(lambda loop: setattr(loop, "ellipse", None))
     figures = (f"{mode} view ({page.url.split('/')[-1] or 'plain URL'}): "
                f"{rates['changes']:.1f} images shown a second (sent {sent:.1f}; page "

@@ -120,7 +120,9 @@ RENDERER
       last = performance.now();
       const due = queue;
       queue = new Map();
-      for (const cb of due.values()) cb(t);
+      for (const cb of due.values()) {  // one that throws does not stop the others
+        try { cb(t); } catch (err) { setTimeout(() => { throw err; }); }
+      }
     };
     const schedule = () => {
       if (pending) return;
