@@ -3,7 +3,10 @@
 Industrial cameras can read out a window of their sensor (an ROI, or AOI) instead of the
 full frame, and visual servoing rigs use it to track a marker at little cost. Here the
 window is rendered with the full camera's projection, shifted so that only the window's
-pixels land in a small framebuffer: llvmpipe then shades ~6.5k pixels instead of 307k.
+pixels land in a small framebuffer: llvmpipe then shades ~6.5k pixels instead of 307k
+(an 81x81 window 2.3-2.7 ms against 10-12 for the full frame; with MuJoCo's offscreen
+framebuffer left at the full image's size it shaded the whole shifted viewport that fell
+inside it, up to 640x480, and cost 6.6-7.4 ms).
 The window's pixels are the full frame's (`tests/test_rig.py`: at most one grey level
 apart, in under 1 % of them; the detected centroid within 0.05 px).
 
@@ -11,6 +14,8 @@ Built on MuJoCo's public rendering API (the same calls as `mujoco.Renderer`).
 """
 
 from __future__ import annotations
+
+import copy
 
 import mujoco
 import numpy as np
@@ -33,7 +38,12 @@ class WindowRenderer:
         self._camera.fixedcamid = camera_id
         self._gl = gl_context.GLContext(size, size)
         self._gl.make_current()
-        self._context = mujoco.MjrContext(model, mujoco.mjtFontScale.mjFONTSCALE_100.value)
+        # MuJoCo's offscreen framebuffer is the model's offwidth x offheight (the full
+        # image): made `size` x `size`, llvmpipe shades the window's pixels only, not all
+        # of the shifted viewport that falls inside the full image's framebuffer.
+        small = copy.copy(model)  # (the model itself is left as it is)
+        small.vis.global_.offwidth = small.vis.global_.offheight = size
+        self._context = mujoco.MjrContext(small, mujoco.mjtFontScale.mjFONTSCALE_100.value)
         mujoco.mjr_setBuffer(mujoco.mjtFramebuffer.mjFB_OFFSCREEN.value, self._context)
         self._read_rect = mujoco.MjrRect(0, 0, size, size)
         self._buffer = np.empty((size, size, 3), np.uint8)
