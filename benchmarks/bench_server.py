@@ -6,7 +6,7 @@ the camera image it shows changes.
     python benchmarks/bench_server.py [--seconds 10] [--clients 1 4] [--browser]
                                       [--viewport 1280 800] [--views orbit camera] [--nice N]
                                       [--browser-clients 0] [--query '?fixedDpr=0.5']
-                                      [--round-trips N]
+                                      [--round-trips N] [--threads]
 
 Clients are headless websocket clients speaking viser's protocol (tests/viser_client.py).
 The chromium page (Debian's, headless, software WebGL) is measured in the page itself
@@ -22,7 +22,9 @@ there also draws at most 15 frames a second, and `--query '?fps=0'` lifts that c
 `--round-trips N` sets the round trips a stream waits for after each image in the 3D view
 (app/views.py, PING_ROUND_TRIPS; before the cap it needed 2). In the
 camera view the page shows a picture (app/camera_picture.py) and draws no WebGL frame: its
-"frames/s" is 0 there. The first line gives what one image costs the server.
+"frames/s" is 0 there. The first line gives what one image costs the server. `--threads`
+splits the server's CPU by thread: the loop (hvfc-loop), the publisher, the image streams
+(hvfc-image), viser's event loop and the rest.
 """
 
 from __future__ import annotations
@@ -32,6 +34,7 @@ import os
 import pathlib
 import resource
 import sys
+import threading
 import time
 
 os.environ.setdefault("MUJOCO_GL", "egl")
@@ -47,6 +50,23 @@ from hvfc_viewer.app.page import IMAGE_NODE, App  # noqa: E402
 from hvfc_viewer.app.views import CAMERA_VIEW_LABEL  # noqa: E402
 
 VIEWPORT = [1280, 800]  # [px] of the chromium page
+
+
+def thread_cpu_seconds() -> dict[str, float]:
+    """CPU seconds each of this process's threads has used so far, by thread name (the
+    image streams summed as "hvfc-image"; threads Python did not start: "other")."""
+    tick = os.sysconf("SC_CLK_TCK")
+    names = {t.native_id: t.name for t in threading.enumerate()}
+    out: dict[str, float] = {}
+    for task in pathlib.Path("/proc/self/task").iterdir():
+        try:
+            fields = (task / "stat").read_text().rsplit(")", 1)[1].split()
+        except OSError:  # the thread ended meanwhile
+            continue
+        name = names.get(int(task.name), "other")
+        name = "hvfc-image" if name.startswith("hvfc-image") else name
+        out[name] = out.get(name, 0.0) + (int(fields[11]) + int(fields[12])) / tick
+    return out
 
 
 def click_latency(app: App, client: ViserTestClient, client_id: int,
@@ -69,9 +89,10 @@ def click_latency(app: App, client: ViserTestClient, client_id: int,
 
 
 def measure(n_clients: int, seconds: float, view: str | None = None, nice: int = 0,
-            query: str = "") -> None:
+            query: str = "", threads: bool = False) -> None:
     """One run: `n_clients` headless clients, plus a chromium page in `view` ("orbit" or
-    "camera") if given, its threads at niceness `nice`, loaded with the URL `query`."""
+    "camera") if given, its threads at niceness `nice`, loaded with the URL `query`; with
+    `threads`, the CPU each of the server's threads used too."""
     app = App(port=free_port()).start()
     pw = chromium = page = None
     if view is not None:  # a real page too: Debian's chromium, headless, software WebGL
@@ -99,10 +120,12 @@ def measure(n_clients: int, seconds: float, view: str | None = None, nice: int =
         sent0 = {v.client.client_id: v.images_sent for v in app.views.all()}
         probe0 = page_probe.read(page) if page is not None else None
         cpu0, own0 = page_probe.chromium_cpu_seconds(), resource.getrusage(resource.RUSAGE_SELF)
+        threads0 = thread_cpu_seconds()
         w0, s0 = time.perf_counter(), app.runner.latest().snapshot.t
         time.sleep(seconds)
         w1, s1 = time.perf_counter(), app.runner.latest().snapshot.t
         cpu1, own1 = page_probe.chromium_cpu_seconds(), resource.getrusage(resource.RUSAGE_SELF)
+        threads1 = thread_cpu_seconds()
         probe1 = page_probe.read(page) if page is not None else None
         sent1 = {v.client.client_id: v.images_sent for v in app.views.all()}
         load = page_probe.load_average()
@@ -134,6 +157,11 @@ def measure(n_clients: int, seconds: float, view: str | None = None, nice: int =
         server = (own1.ru_utime + own1.ru_stime - own0.ru_utime - own0.ru_stime) / (w1 - w0)
         line += f", server and clients {server:.2f} cores"
         print(line + f"; load average {load:.2f}", flush=True)
+        if threads:
+            per = {k: (v - threads0.get(k, 0.0)) / (w1 - w0) for k, v in threads1.items()}
+            print("  server threads [cores]: " + ", ".join(
+                f"{k} {v:.2f}" for k, v in sorted(per.items(), key=lambda kv: -kv[1])
+                if v >= 0.005), flush=True)
     finally:
         for c in clients:
             c.close()
@@ -166,6 +194,7 @@ def renders(n: int = 30) -> None:
         return (time.perf_counter() - t0) / n * 1e3
 
     parts = {"display frame 640x480": ms(plant.render),
+             "1/2 (320x240)": ms(lambda: plant.render_display(2)),
              "depth 1/2": ms(lambda: plant.render_depth(2)),
              "depth 1/4": ms(lambda: plant.render_depth(4)),
              "picture overlays": ms(lambda: draw_scene_overlays(
@@ -192,6 +221,8 @@ def main() -> None:
     ap.add_argument("--round-trips", type=int, default=views.PING_ROUND_TRIPS,
                     help="round trips a 3D view's stream waits for after each image "
                          f"(default {views.PING_ROUND_TRIPS})")
+    ap.add_argument("--threads", action="store_true",
+                    help="also print the CPU each of the server's threads used")
     args = ap.parse_args()
     if args.round_trips < 1:
         ap.error(f"--round-trips must be at least 1, not {args.round_trips}")
@@ -199,11 +230,11 @@ def main() -> None:
     views.PING_ROUND_TRIPS = args.round_trips
     renders()
     for n in args.clients:
-        measure(n, args.seconds)
+        measure(n, args.seconds, threads=args.threads)
     if args.browser:
         for view in args.views:
             measure(args.browser_clients, args.seconds, view=view, nice=args.nice,
-                    query=args.query)
+                    query=args.query, threads=args.threads)
 
 
 if __name__ == "__main__":

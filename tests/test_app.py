@@ -294,6 +294,8 @@ def test_camera_view_and_3d_view_switch_per_client(app):
         a.click_button(CAMERA_VIEW_LABEL)
         wait_until(lambda: view_a.mode == "camera" and pictures(a, marks[0]),
                    what="a's camera view")
+        assert view_a.wanted() == (True, 1)  # the full frame and its depth image
+        assert view_b.wanted() == (False, 2)
         assert any(".enter()" in js for js in scripts(a, marks[0]))  # the page's picture
         cam = app.loop.camera
         got = last_camera(a, marks[0])
@@ -396,6 +398,38 @@ def test_picture_in_picture_follows_the_viewer_and_can_be_hidden(app, client_vie
     client.click_scene(*view.panel.ray_through_pixel(290.0, 215.0))  # not there any more
     wait_until(lambda: len(app.refused) > n_refused, what="the click to miss")
     assert client.messages(since=mark)
+
+
+def test_the_loop_renders_each_frame_at_the_size_the_browsers_draw_it(app, client_view):
+    """A panel drawn no taller than half the camera's height gets a frame at half its
+    resolution (the loop's thread renders it in about 0.6 of the time); a larger panel,
+    the full frame; a hidden panel, none: the loop renders no frame nobody shows."""
+    client, view = client_view
+    wait_until(lambda: len(app.views.all()) == 1, what="the other browsers gone")
+    assert view.client.camera.image_height == 480  # the small panel: 173 px tall
+    assert view.wanted() == (False, 2)
+    pub = wait_until(lambda: (p := app.runner.latest()).image_scale == 2 and p,
+                     what="a frame at half resolution")
+    assert pub.image.shape == (240, 320, 3)
+    mark = client.mark()
+    m = client.wait_for(lambda m: m["type"] == "SceneNodeUpdateMessage"
+                        and m["name"] == IMAGE_NODE and "_data" in m["updates"],
+                        since=mark, timeout=5.0)
+    img = cv2.imdecode(np.frombuffer(m["updates"]["_data"], np.uint8), cv2.IMREAD_COLOR)
+    assert img.shape == (173, 231, 3)  # sent at the size it is drawn, from 240 rows
+    client.send_gui_value("camera image", "large")  # 346 px tall: the full frame
+    wait_until(lambda: view.wanted() == (False, 1), what="the large panel")
+    pub = wait_until(lambda: (p := app.runner.latest()).image_scale == 1 and p,
+                     what="a full frame")
+    assert pub.image.shape == (480, 640, 3)
+    client.send_gui_value("camera image", "hidden")
+    wait_until(lambda: view.wanted() is None, what="the panel hidden")
+    time.sleep(0.5)  # (a frame asked for before)
+    seq = app.runner.latest().image_seq
+    time.sleep(1.0)
+    assert app.runner.latest().image_seq == seq
+    client.send_gui_value("camera image", "small")
+    wait_until(lambda: app.runner.latest().image_seq > seq, what="frames again")
 
 
 def test_a_bad_picture_in_picture_choice_is_refused_to_its_browser(app, client_view):

@@ -75,3 +75,32 @@ def test_the_letterbox_fits_the_image_to_any_canvas():
     assert tall.screen_from_pixel(-0.5, -0.5)[1] == pytest.approx(tall.top / tall.padded_H)
     with pytest.raises(ValueError, match="positive"):
         Letterbox.fit(640, 480, float("nan"))
+
+
+@pytest.mark.parametrize("scale", [1, 2, 4])
+def test_the_2d_overlays_land_on_their_pixels_in_a_frame_drawn_smaller(scale):
+    """draw_overlays into a frame at 1/scale of the camera's resolution (a display frame
+    for a small panel): the target's cross and the detection's circle are centred on the
+    full-resolution pixels' places in it, (p + 0.5) / scale - 0.5, and keep their size
+    relative to the frame (as wide, in full-resolution pixels, as at scale 1)."""
+    import cv2
+
+    from hvfc_viewer.app.mirror import draw_overlays
+
+    def marks(scale):
+        frame = np.zeros((480 // scale, 640 // scale, 3), np.uint8)
+        cross = draw_overlays(frame, None, p_d, [], scale)
+        circle = draw_overlays(frame, p_meas, (-100.0, -100.0), [], scale)
+        assert not frame.any()  # drawn into a copy
+        for img, rgb in ((cross, (255, 230, 0)), (circle, (40, 255, 40))):
+            mask = cv2.inRange(img, np.array(rgb) // 3, np.array(rgb)).astype(float)
+            v, u = np.indices(mask.shape)
+            centre = np.array([(u * mask).sum(), (v * mask).sum()]) / mask.sum()
+            yield centre, np.ptp(np.nonzero(mask)[1]) * scale  # [full-resolution px]
+
+    p_d, p_meas = np.array([301.3, 217.6]), np.array([402.0, 150.0])
+    full = list(marks(1))
+    for (centre, width), (_, full_width), at in zip(marks(scale), full, (p_d, p_meas),
+                                                    strict=True):
+        np.testing.assert_allclose(centre, (at + 0.5) / scale - 0.5, atol=0.2)
+        assert abs(width - full_width) <= 2 * scale, (width, full_width)

@@ -1,5 +1,6 @@
 """The real-time runner: pacing, falling behind honestly, commands from other threads."""
 
+import re
 import time
 
 import numpy as np
@@ -162,5 +163,49 @@ def test_a_loop_behind_real_time_renders_fewer_display_frames(loop):
         kept = r.latest().image_seq - seq
         print(f"frames for 20 requests: {behind} behind real time, {kept} in it")
         assert kept >= 15, (behind, kept)
+    finally:
+        r.stop()
+
+
+def test_a_display_frame_comes_at_the_largest_resolution_asked_for(loop):
+    """want_frame(scale=s): the frame at 1/s of the camera's resolution; of several asks
+    before a publication, the largest resolution wins; a paused loop renders its frame
+    again only when it is asked for larger; a scale that is not one of DISPLAY_SCALES is
+    refused with a clear error."""
+    from hvfc_viewer.app.realtime import DISPLAY_SCALES
+
+    r = RealtimeRunner(loop)
+    r.start()
+    try:
+        def frame(*scales):
+            seq = r.latest().image_seq if r.latest() else 0
+            for s in scales:
+                r.want_frame(False, s)
+            t0 = time.monotonic()
+            while (p := r.latest()) is None or p.image_seq == seq:
+                assert time.monotonic() - t0 < 5.0, "no frame"
+                time.sleep(0.002)
+            return p
+
+        half = frame(2)
+        assert half.image.shape == (240, 320, 3) and half.image_scale == 2
+        assert frame(4).image.shape == (120, 160, 3)
+        both = frame(2, 1, 4)
+        assert both.image.shape == (480, 640, 3) and both.image_scale == 1
+        r.set_paused(True)
+        while not r.latest().paused:
+            time.sleep(0.005)
+        small = frame(2)  # (the frame before the pause was full)
+        assert small.image_scale == 2
+        seq = small.image_seq
+        r.want_frame(False, 2)  # the same picture: not rendered again
+        time.sleep(0.2)
+        assert r.latest().image_seq == seq
+        larger = frame(1)
+        assert larger.image_scale == 1 and larger.image_time == small.image_time
+        for bad in (0, 3, 1.5, 2.0, True, None):
+            with pytest.raises(ValueError, match=re.escape(f"expected one of {DISPLAY_SCALES}")):
+                r.want_frame(False, bad)
+        assert r.alive
     finally:
         r.stop()

@@ -367,3 +367,28 @@ def test_a_ray_meets_the_robot_where_the_camera_sees_it(plant):
     assert checked["arm"] >= 10 and checked["rest"] >= 10, checked
     with pytest.raises(ValueError, match="not a finite nonzero vector"):
         rc.distance(q, cam.position, [0.0, 0.0, 0.0])
+
+
+def test_a_display_frame_at_half_resolution_is_the_full_frame_drawn_smaller(plant):
+    """render_display(2): the same projection at half the resolution. The marker found in
+    it lands on the full frame's detection (pixel centres: (p + 0.5) * 2 - 0.5), the image
+    is the full one averaged 2x2 up to edge aliasing (mean difference under 2 grey levels),
+    and the frame vision saw (`last_image`) is left as it was."""
+    import cv2
+
+    plant.reset()
+    full = plant.render().copy()
+    half = plant.render_display(2)
+    assert half.shape == (240, 320, 3)
+    np.testing.assert_array_equal(plant.last_image, full)
+    found = detect_marker(half, min_area=1.0)  # the ball covers a quarter of the pixels
+    assert found.found
+    np.testing.assert_allclose((found.pixel + 0.5) * 2 - 0.5, detect_marker(full).pixel,
+                               atol=0.5)
+    averaged = cv2.resize(full, (320, 240), interpolation=cv2.INTER_AREA)
+    assert np.abs(averaged.astype(int) - half.astype(int)).mean() < 2.0
+    assert plant.render_display(4).shape == (120, 160, 3)
+    np.testing.assert_array_equal(plant.render_display(1), full)  # scale 1: render()
+    for bad in (0, 3, 7, 2.0, True, "2"):
+        with pytest.raises(ValueError, match="display scale"):
+            plant.render_display(bad)

@@ -50,19 +50,26 @@ def surface_hit(surface: SurfaceConfig, origin, direction,
     return hit, ""
 
 
-def draw_overlays(image: np.ndarray, p_meas, p_d, path) -> np.ndarray:
-    """The camera frame with the detected marker, the target and the recent pixel path."""
+def draw_overlays(image: np.ndarray, p_meas, p_d, path, scale: int = 1) -> np.ndarray:
+    """The camera frame with the detected marker, the target and the recent pixel path
+    (pixels of the camera's full resolution), drawn into `image` at 1/`scale` of it (the
+    marks' sizes scaled alike, to look the same once the image is drawn at one size)."""
     out = image.copy()
+
+    def at(p) -> np.ndarray:  # cv2's 2 bits of sub-pixel precision, in the image's pixels
+        return np.round(((np.asarray(p, float) + 0.5) / scale - 0.5) * 4).astype(np.int32)
+
     if len(path) > 1:
-        pts = np.round(np.array(path) * 4).astype(np.int32).reshape(-1, 1, 2)
-        cv2.polylines(out, [pts], False, (0, 200, 255), 1, cv2.LINE_AA, shift=2)
-    u, v = (int(round(c * 4)) for c in p_d)
+        cv2.polylines(out, [at(path).reshape(-1, 1, 2)], False, (0, 200, 255), 1,
+                      cv2.LINE_AA, shift=2)
+    u, v = (int(c) for c in at(p_d))
+    arm = int(round(28 / scale))
     for du, dv in ((1, 1), (1, -1)):
-        cv2.line(out, (u - 28 * du, v - 28 * dv), (u + 28 * du, v + 28 * dv), (255, 230, 0), 2,
-                 cv2.LINE_AA, shift=2)
+        cv2.line(out, (u - arm * du, v - arm * dv), (u + arm * du, v + arm * dv), (255, 230, 0),
+                 max(1, 2 // scale), cv2.LINE_AA, shift=2)
     if p_meas is not None:
-        u, v = (int(round(c * 4)) for c in p_meas)
-        cv2.circle(out, (u, v), 40, (40, 255, 40), 1, cv2.LINE_AA, shift=2)
+        u, v = (int(c) for c in at(p_meas))
+        cv2.circle(out, (u, v), int(round(40 / scale)), (40, 255, 40), 1, cv2.LINE_AA, shift=2)
     return out
 
 
@@ -112,11 +119,12 @@ class SceneMirror:
 
     def camera_frame(self, pub: Published) -> np.ndarray | None:
         """The published display frame with its 2D overlays (detection, p_d, the tip's
-        recent pixel path), or None before the first frame."""
+        recent pixel path), at the frame's resolution, or None before the first frame."""
         s = pub.snapshot
         if pub.image is None:
             return None
-        return draw_overlays(pub.image, s.p_meas, s.p_d, [p for _, p in self.path])
+        return draw_overlays(pub.image, s.p_meas, s.p_d, [p for _, p in self.path],
+                             pub.image_scale)
 
     def picture_frame(self, pub: Published, frame: np.ndarray) -> np.ndarray:
         """`frame` (a `camera_frame`) with the 3D scene's overlays drawn into it, hidden

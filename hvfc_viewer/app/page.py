@@ -215,8 +215,11 @@ class App:
                 if frame_key != last_frame:  # a new display frame, or a new target on it
                     frame = self.mirror.camera_frame(pub)
                     if frame is not None:
+                        # (the camera view's picture needs the full frame; one drawn
+                        # small was asked for before the view was entered: the next)
+                        full = pub.image_scale == 1
                         picture = (self.mirror.picture_frame(pub, frame)
-                                   if self.views.wants_picture() else None)
+                                   if full and self.views.wants_picture() else None)
                         self.views.offer(frame, picture)
                         last_frame = frame_key
                 if now >= next_scene or self._dragging:

@@ -5,9 +5,11 @@ threads steer it with commands (`submit`, or the typed helpers below), applied a
 start of the next tick, and read `latest()`: an immutable `Published` record the runner
 replaces about 30 times a second. The runner never waits for its readers.
 
-Display frames: the camera frame a page shows is rendered (full, 640x480) when a reader
-has asked for one (`want_frame`), at the next publication, so that the loop renders no
-more full frames than the pages take (vision may read a small window only). A reader that
+Display frames: the camera frame a page shows is rendered when a reader has asked for one
+(`want_frame`), at the next publication, so that the loop renders no more frames than the
+pages take (vision may read a small window only); at the largest resolution asked for
+since the last one (a reader that draws it small asks for 1/2 of it: 640x480 costs
+9.5-12.5 ms, 320x240 5.8-7.2). A reader that
 draws the 3D overlays into the image (a camera view) asks for its depth image too, at
 1/DEPTH_SCALE of its resolution, rendered again when it is DEPTH_MAX_AGE old (the loop's
 thread pays for them: a display frame 9.5-11 ms, a depth image at half resolution 5-5.7 ms,
@@ -36,6 +38,7 @@ MAX_LAG = 0.1  # [s] behind wall clock by more than this: drop the deficit
 RTF_WINDOW = 1.0  # [s] wall-clock window of the real-time-factor estimate
 DEPTH_SCALE = 4  # the display frame's depth image at a quarter of its resolution
 DEPTH_MAX_AGE = 0.1  # [s] simulated: a depth image is used for frames up to this much newer
+DISPLAY_SCALES = (1, 2, 4)  # a display frame at 1/scale of the camera's resolution
 FRAME_MAX_LAG = 0.03  # [s] behind wall clock by more than this: no display frame rendered yet
 
 
@@ -45,7 +48,8 @@ class Published:
 
     seq: int  # increases with every publication
     snapshot: Snapshot
-    image: np.ndarray | None  # the newest display frame (RGB, full), None before the first
+    image: np.ndarray | None  # the newest display frame (RGB), None before the first
+    image_scale: int  # its resolution: 1/image_scale of the camera's (1: full)
     image_seq: int  # increases with every new display frame
     image_time: float  # [s] simulated time the display frame was rendered at (-1: none yet)
     depth: np.ndarray | None  # [m] that frame's depth image (1/DEPTH_SCALE), if one was asked
@@ -79,9 +83,12 @@ class RealtimeRunner:
         self._behind = False
         self._frame_wanted = threading.Event()
         self._depth_wanted = False
+        self._scale_wanted = 0  # the smallest display scale asked for since the last frame
+        self._scale_lock = threading.Lock()
         self._image: np.ndarray | None = None
         self._depth: np.ndarray | None = None
         self._image_seq = 0
+        self._image_scale = 1
         self._image_time = -1.0  # [s] simulated time of the display frame
         self._depth_time = -1.0  # [s] simulated time of its depth image
         self.errors: list[str] = []  # commands that raised, with the reason
@@ -156,12 +163,18 @@ class RealtimeRunner:
     def latest(self) -> Published | None:
         return self._latest
 
-    def want_frame(self, depth: bool = False) -> None:
-        """Ask for a new display frame, with its depth image if `depth`: rendered at the
-        next publication (any thread)."""
-        if depth:
-            self._depth_wanted = True
-        self._frame_wanted.set()
+    def want_frame(self, depth: bool = False, scale: int = 1) -> None:
+        """Ask for a new display frame at 1/`scale` of the camera's resolution (1, 2 or
+        4), with its depth image if `depth`: rendered at the next publication, at the
+        largest resolution asked for since the last frame (any thread)."""
+        if type(scale) is not int or scale not in DISPLAY_SCALES:  # (2.0 and True are not)
+            raise ValueError(f"display scale: expected one of {DISPLAY_SCALES}, got {scale!r}")
+        with self._scale_lock:
+            if self._scale_wanted == 0 or scale < self._scale_wanted:
+                self._scale_wanted = scale
+            if depth:
+                self._depth_wanted = True
+            self._frame_wanted.set()
 
     # -- the thread ----------------------------------------------------------------------
     def _apply_spring(self) -> None:
@@ -184,14 +197,18 @@ class RealtimeRunner:
         dist = loop.plant.disturbance()
         force = dist[1] if dist is not None and self._spring is not None else np.zeros(3)
         if self._frame_wanted.is_set() and lag < FRAME_MAX_LAG:  # else: at a later one
-            self._frame_wanted.clear()
-            depth, self._depth_wanted = self._depth_wanted, False
+            with self._scale_lock:
+                self._frame_wanted.clear()
+                depth, self._depth_wanted = self._depth_wanted, False
+                scale, self._scale_wanted = self._scale_wanted or 1, 0
             t = loop.plant.time
-            fresh = self._image is None or t != self._image_time  # paused: the same picture
-            if fresh:
-                self._image = loop.plant.render().copy()  # the loop's thread owns the plant
+            fresh = (self._image is None or t != self._image_time  # paused: the same picture
+                     or scale < self._image_scale)  # (unless it is asked for larger)
+            if fresh:  # the loop's thread owns the plant
+                self._image = loop.plant.render_display(scale).copy()
                 self._image_seq += 1
                 self._image_time = t
+                self._image_scale = scale
             recent = self._depth is not None and 0.0 <= t - self._depth_time < DEPTH_MAX_AGE
             if depth and not recent:
                 self._depth = loop.plant.render_depth(DEPTH_SCALE)
@@ -200,7 +217,8 @@ class RealtimeRunner:
                 self._depth = None
         self._seq += 1
         self._latest = Published(
-            seq=self._seq, snapshot=snap, image=self._image, image_seq=self._image_seq,
+            seq=self._seq, snapshot=snap, image=self._image, image_scale=self._image_scale,
+            image_seq=self._image_seq,
             image_time=self._image_time if self._image is not None else -1.0,
             depth=self._depth, depth_time=self._depth_time if self._depth is not None else -1.0,
             body_pos=d.xpos.copy(), body_quat=d.xquat.copy(), grab_point=self._grab_point(),

@@ -21,6 +21,12 @@ camera image with the 3D scene's overlays drawn into it by the server (picture_o
 against the frame's depth image), while that page's 3D scene is paused; the stream sends
 the next picture once the page says it has shown the last one.
 
+Each browser asks the loop for the frame it will show next (`wanted`): in the 3D view at
+the smallest resolution still as tall as its panel is drawn (a page without a GPU draws
+the small panel 144 px tall: a frame at half resolution, which costs the loop's thread
+about 0.6 of a full one), in the camera view the full frame and its depth image; a hidden
+panel asks for none.
+
 In both, no sooner than MIN_IMAGE_PERIOD after the last image (a page that draws fast may
 still be decoding; and each image is a render of the loop's). A frame that cannot go out
 (an error while sending) is recorded in `stream_error`, and the stream goes on while the
@@ -43,6 +49,7 @@ import viser.transforms as vtf
 from ..rig.camera import PinholeCamera
 from .camera_picture import Picture
 from .camera_view import Letterbox, ViewerPose, camera_pose, pip_panel, pose_matches
+from .realtime import DISPLAY_SCALES
 from .software_gl import LIGHT_PAGE_NOTE, lighten_if_software
 
 # A browser can leave while its stream thread is sending to it; viser drops what is sent
@@ -64,6 +71,13 @@ LIGHT_PAGE_ORDER = 1e6  # the lighter page's note: after every folder of the pan
 SNAP_BACK_PERIOD = 0.25  # [s] a camera view puts a moved camera back at most this often
 
 
+def display_scale(drawn_height: float, height: int) -> int:
+    """The coarsest display scale (`realtime.DISPLAY_SCALES`) whose frame, `height` / scale
+    pixels tall, is still at least `drawn_height` [px] tall: the panel is then drawn from a
+    frame no smaller than it (downscaled, never upscaled)."""
+    return max(s for s in DISPLAY_SCALES if s == 1 or height / s >= drawn_height)
+
+
 class ClientView:
     """One browser's view of the camera image (see the module docstring). Callbacks run on
     viser's event loop; the stream thread sends images; `_lock` guards the view state."""
@@ -71,7 +85,7 @@ class ClientView:
     def __init__(self, client: viser.ClientHandle, camera: PinholeCamera, fovy: float,
                  gui_order: float, connected: Callable[[], bool] = lambda: True,
                  refuse: Callable[[str, viser.ClientHandle], None] | None = None,
-                 want_frame: Callable[[bool], None] = lambda depth: None,
+                 want_frame: Callable[[bool, int], None] = lambda depth, scale: None,
                  on_pixel: Callable[[float, float, viser.ClientHandle], None] | None = None
                  ) -> None:
         self.client, self.camera, self.fovy = client, camera, fovy  # fovy [rad]
@@ -271,10 +285,29 @@ class ClientView:
             self._closed = True
             self._cond.notify()
 
+    def _drawn_height(self, size: str) -> float:
+        """[px] how tall the picture-in-picture panel of `size` is drawn on the canvas."""
+        return PIP_SIZES[size] * max(1, self.client.camera.image_height)
+
+    def wanted(self) -> tuple[bool, int] | None:
+        """What this browser's next image needs of the loop: (depth image, display scale),
+        or None when it shows none (a hidden panel). The camera view: the depth image and
+        the full frame (its picture takes clicks to the pixel); the panel: the frame at
+        the smallest resolution still as tall as the panel is drawn."""
+        with self._lock:
+            mode, size = self.mode, self.pip_size
+        if mode == "camera":
+            return True, 1
+        if size == "hidden":
+            return None
+        return False, display_scale(self._drawn_height(size), self.H)
+
     def _stream(self) -> None:
         sent = 0
         while True:
-            self._want_frame(self.mode == "camera")  # ready for the next one
+            want = self.wanted()
+            if want is not None and not self._closed:  # (a browser gone asks for none)
+                self._want_frame(*want)  # ready for the next one
             with self._cond:
                 if not self._closed and (self._frame is None or self._frame_seq == sent):
                     self._cond.wait(0.5)
@@ -321,8 +354,8 @@ class ClientView:
         if size == "hidden":
             return None
         # The panel is drawn `share` of the canvas tall: send it at that size, not more.
-        drawn_h = PIP_SIZES[size] * max(1, self.client.camera.image_height)
-        if drawn_h < 0.9 * self.H:
+        drawn_h = self._drawn_height(size)
+        if drawn_h < 0.9 * frame.shape[0]:
             h = max(16, int(math.ceil(drawn_h)))
             w = max(16, int(round(h * self.W / self.H)))
             frame = cv2.resize(frame, (w, h), interpolation=cv2.INTER_AREA)
@@ -336,7 +369,7 @@ class Views:
     def __init__(self, server: viser.ViserServer, camera: PinholeCamera, fovy: float,
                  gui_order: float,
                  refuse: Callable[[str, viser.ClientHandle], None] | None = None,
-                 want_frame: Callable[[bool], None] = lambda depth: None,
+                 want_frame: Callable[[bool, int], None] = lambda depth, scale: None,
                  on_pixel: Callable[[float, float, viser.ClientHandle], None] | None = None
                  ) -> None:
         self._server, self.camera, self.fovy, self.gui_order = server, camera, fovy, gui_order

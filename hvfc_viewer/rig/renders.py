@@ -56,6 +56,20 @@ class CameraRenders:
         self.last_image = self._render()  # kept for displays: the frame vision saw
         return self.last_image
 
+    def render_display(self, scale: int = 1) -> np.ndarray:
+        """The camera's RGB image for a display: (H // scale, W // scale, 3) uint8, the same
+        projection at 1/`scale` of the resolution (a page that draws the image small need
+        not pay for the full one: at half resolution it costs about 0.6 of it); at scale 1,
+        `render()`. `last_image` (the frame vision saw) changes only at scale 1."""
+        cam = self.scene.camera
+        if not (type(scale) is int and scale >= 1 and cam.width % scale == 0
+                and cam.height % scale == 0):
+            raise ValueError(f"display scale: expected a whole divisor of the camera's "
+                             f"{cam.width}x{cam.height}, got {scale!r}")
+        if scale == 1:
+            return self.render()
+        return self._render("rgb", scale)
+
     def render_depth(self, scale: int = 1) -> np.ndarray:
         """The camera's depth image [m], (H // scale, W // scale) float32: each pixel's
         distance along the optical axis (what a viewer's depth buffer holds), of the scene
