@@ -49,26 +49,29 @@ class TargetConfig:
     def is_ellipse(self) -> bool:
         return self.ellipse_p1 is not None
 
+    def _axes(self) -> tuple[float, float, float, float, float]:
+        """(a_u, a_v, b_u, b_v, k): a = (p1 - p2)/2, b = (p1 + p2)/2, k = minor / |a|."""
+        (u1, v1), (u2, v2) = self.ellipse_p1, self.ellipse_p2
+        au, av = (u1 - u2) / 2, (v1 - v2) / 2
+        return au, av, (u1 + u2) / 2, (v1 + v2) / 2, self.ellipse_minor_px / math.hypot(au, av)
+
+    # (float arithmetic: called twice a tick, where numpy on 2-vectors cost 28 us a tick)
     def ellipse(self, t: float) -> np.ndarray:
         """The paper's Case 1 path: a = (p1 - p2)/2, b = (p1 + p2)/2."""
-        p1, p2 = np.array(self.ellipse_p1), np.array(self.ellipse_p2)
-        a, b = (p1 - p2) / 2, (p1 + p2) / 2
+        au, av, bu, bv, k = self._axes()
         s = self.ellipse_omega * max(0.0, t - self.start)
-        k = self.ellipse_minor_px / np.linalg.norm(a)
-        return np.array([b[0] + a[0] * np.cos(s) + k * a[1] * np.sin(s),
-                         b[1] + a[1] * np.cos(s) - k * a[0] * np.sin(s)])
+        c, sn = math.cos(s), math.sin(s)
+        return np.array([bu + au * c + k * av * sn, bv + av * c - k * au * sn])
 
     def ellipse_velocity(self, t: float) -> np.ndarray:
         """[px/s] d/dt of `ellipse` (0 before it starts)."""
         if t < self.start:
             return np.zeros(2)
-        p1, p2 = np.array(self.ellipse_p1), np.array(self.ellipse_p2)
-        a = (p1 - p2) / 2
+        au, av, _, _, k = self._axes()
         w = self.ellipse_omega
         s = w * (t - self.start)
-        k = self.ellipse_minor_px / np.linalg.norm(a)
-        return w * np.array([-a[0] * np.sin(s) + k * a[1] * np.cos(s),
-                             -a[1] * np.sin(s) - k * a[0] * np.cos(s)])
+        c, sn = math.cos(s), math.sin(s)
+        return np.array([w * (-au * sn + k * av * c), w * (-av * sn - k * au * c)])
 
 
 @dataclass(frozen=True)
