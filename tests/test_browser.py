@@ -34,13 +34,16 @@ from hvfc_viewer.app.views import CAMERA_VIEW_LABEL, ORBIT_VIEW_LABEL
 IN_CI = os.environ.get("CI", "").lower() == "true"
 ARTIFACTS = pathlib.Path(__file__).resolve().parent.parent / "artifacts"
 VIEWPORT = {"width": 1280, "height": 800}
-# Camera images shown a second, measured in the page: floors this machine meets. The
-# product goal is 10 a second. Measured here (benchmarks/bench_server.py --browser, README),
-# the page without a GPU, at the pixel ratio it switches itself to and its frames paced at
-# SOFTWARE_FPS: the camera view (a picture of the page, its 3D scene paused) 13.0-14.9 a
-# second, at the stream's 15 a second cap; the 3D view, where the panel is a texture of the
-# 3D scene, 10.3-11.9 in a slow hour (unpaced, as before: 7.1-9.1) and 13-15 in a fast one.
-SHOWN_PER_SECOND_FLOOR = {"camera": 10.0, "orbit": 8.0}
+# Camera images shown a second, measured in the page: floors this machine meets, the
+# product goal (10 a second) in both views. Measured here (benchmarks/bench_server.py
+# --browser, README), the page without a GPU, at the pixel ratio it switches itself to and
+# its frames paced at SOFTWARE_FPS: the camera view (a picture of the page, its 3D scene
+# paused) 13.0-14.9 a second, at the stream's 15 a second cap; the 3D view, where the panel
+# is a texture of the 3D scene, 13.6-14.6, and this test 11.3-14.0 with the whole run held
+# to 1.5 of the 2 cores (a cgroup CPU quota), since the loop renders less (its window
+# readout, the display frame at the panel's size). Before, with 0.2 of a core more spent by
+# the server, the 3D view showed 10.3-11.9 in a slow hour and this floor was 8.
+SHOWN_PER_SECOND_FLOOR = {"camera": 10.0, "orbit": 10.0}
 
 pytestmark = [pytest.mark.slow, pytest.mark.filterwarnings(
     "ignore:Queued a .* on a closed connection:UserWarning")]
