@@ -59,7 +59,8 @@ class App:
         plant = Plant(self.scenario.scene)
         self._raycast = RobotRaycast(plant.render_model)  # does a 3D-view click land on the arm?
         # Vision reads the window around the last detection (as `hvfc run` does by default);
-        # the full frames the pages show are rendered as often as they take them.
+        # the frames the pages show are rendered as often as they take them, at the size
+        # they draw them.
         self.loop = Loop(self.scenario, vision="render", plant=plant, log=False,
                          readout="window")
         self.runner = RealtimeRunner(self.loop, realtime=realtime)
