@@ -7,15 +7,15 @@ replaces about 30 times a second. The runner never waits for its readers.
 
 Display frames: the camera frame a page shows is rendered when a reader has asked for one
 (`want_frame`), at the next publication, so that the loop renders no more frames than the
-pages take (vision may read a small window only); at the largest resolution asked for
-since the last one (a reader that draws it small asks for 1/2 of it: 640x480 costs
-9.5-12.5 ms, 320x240 5.8-7.2). A reader that
-draws the 3D overlays into the image (a camera view) asks for its depth image too, at
-1/DEPTH_SCALE of its resolution, rendered again when it is DEPTH_MAX_AGE old (the loop's
-thread pays for them: a display frame 9.5-11 ms, a depth image at half resolution 5-5.7 ms,
-at a quarter 3.4; the first line of benchmarks/bench_server.py). The loop comes first: while
-it is more than FRAME_MAX_LAG behind wall-clock time, a wanted frame waits for a later
-publication (the pages then get fewer images, the loop keeps real time).
+pages take (vision may read a small window only), at the largest resolution asked for
+since the last one (a reader that draws it small asks for 1/2 of it). A reader that draws
+the 3D overlays into the image (a camera view) asks for its depth image too, at
+1/DEPTH_SCALE of its resolution, rendered again when it is DEPTH_MAX_AGE old. The loop's
+thread pays for them: a full frame 9.5-12.5 ms, one at half resolution 5.8-7.2, a depth
+image at half resolution 5-5.7 ms, at a quarter 3.4 (the first line of
+benchmarks/bench_server.py). The loop comes first: while it is more than FRAME_MAX_LAG
+behind wall-clock time, a wanted frame waits for a later publication (the pages then get
+fewer images, the loop keeps real time).
 
 Pacing: simulated time follows wall-clock time. When the machine cannot keep up, the
 runner drops the deficit (it runs slower than real time instead of bursting to catch up)
