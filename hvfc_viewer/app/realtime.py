@@ -81,9 +81,9 @@ class RealtimeRunner:
         self._grab_link = "panda_link5"
         self._rtf_samples: collections.deque[tuple[float, float]] = collections.deque()
         self._behind = False
-        self._frame_wanted = threading.Event()
         self._depth_wanted = False
         self._scale_wanted = 0  # the smallest display scale asked for since the last frame
+        # (0: no frame asked for)
         self._scale_lock = threading.Lock()
         self._image: np.ndarray | None = None
         self._depth: np.ndarray | None = None
@@ -174,7 +174,6 @@ class RealtimeRunner:
                 self._scale_wanted = scale
             if depth:
                 self._depth_wanted = True
-            self._frame_wanted.set()
 
     # -- the thread ----------------------------------------------------------------------
     def _apply_spring(self) -> None:
@@ -196,11 +195,10 @@ class RealtimeRunner:
         d = loop.plant.data
         dist = loop.plant.disturbance()
         force = dist[1] if dist is not None and self._spring is not None else np.zeros(3)
-        if self._frame_wanted.is_set() and lag < FRAME_MAX_LAG:  # else: at a later one
+        if self._scale_wanted and lag < FRAME_MAX_LAG:  # else: at a later one
             with self._scale_lock:
-                self._frame_wanted.clear()
                 depth, self._depth_wanted = self._depth_wanted, False
-                scale, self._scale_wanted = self._scale_wanted or 1, 0
+                scale, self._scale_wanted = self._scale_wanted, 0
             t = loop.plant.time
             fresh = (self._image is None or t != self._image_time  # paused: the same picture
                      or scale < self._image_scale)  # (unless it is asked for larger)

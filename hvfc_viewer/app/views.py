@@ -11,10 +11,9 @@ second or less, whatever the send rate). So each browser gets the newest camera 
 once it could show the previous one: after sending a frame, its stream thread makes
 PING_ROUND_TRIPS round trips through the page's message queue (a localStorage read, which
 the page answers in the frame that takes it in), and only then sends the next. A page that
-draws without a GPU draws at most 15 frames a second (software_gl: its frames paced); one
-round trip then suffices, and it showed 10.3-11.9 images a second at 13.6-14.1 frames,
-where unpaced, with two round trips (one let each image overtake the last), it showed
-7.1-9.1 at 17.7-22.5 frames (README).
+draws without a GPU draws at most 15 frames a second (software_gl: its frames paced, and
+the figures); one round trip then suffices, where the unpaced page needed two (with one,
+each image overtook the last).
 
 The camera view shows the browser a picture rather than a texture (camera_picture): the
 camera image with the 3D scene's overlays drawn into it by the server (picture_overlays,
