@@ -53,6 +53,9 @@ PAPER_GAINS = dict(K_s=0.00012, K_v=10.0, K_I=34.0, k_f=1.0,
 GAIN_MAX = dict(K_s=2e-3, K_v=100.0, K_I=100.0, k_f=2.0,
                 B_d=tuple(2.0 * b for b in PAPER_GAINS["B_d"]),
                 K_d=tuple(5.0 * k for k in PAPER_GAINS["K_d"]))
+# [N] the force set point's admissible range, in a scenario file and on the page alike: the
+# safety layer's force bound (3 f_d unless fixed) is derived only from an admitted f_d.
+F_D_RANGE = (0.5, 30.0)
 
 
 def _diag(name: str, value, n: int, hi=None) -> np.ndarray:
