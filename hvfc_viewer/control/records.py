@@ -79,6 +79,13 @@ SAFETY_STATE = _record(("stop",), ("reason",), ("stops",), ("active",), ("held",
 EXTENDED_PARAMS = _record(("K_ff",), ("K_o",), ("B_o",), ("axis", 3), ("ff_rate",),
                           ("press",), ("B_t",), ("press_rate",), ("c_graze",))
 
+# The inputs of a law (control/api.py): the state, the model terms, the measurements and
+# the references of one tick (their meaning: api.py's docstring)
+LAW_INPUTS = _record(("t",), ("dt",), ("q", NQ), ("dq", NQ), ("M", (NQ, NQ)), ("C", (NQ, NQ)),
+                     ("g", NQ), ("J", (3, NQ)), ("dJ", (3, NQ)), ("x", 3), ("p", 2),
+                     ("seen",), ("w",), ("p_d", 2), ("dp_d", 2), ("F_e", 3), ("F_d", 3),
+                     ("f_ref",), ("tau_e", NQ), ("zeta", 3), ("q_d", NQ))
+
 
 def size(dtype: np.dtype) -> int:
     """The record's length in float64s."""
