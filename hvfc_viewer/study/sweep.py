@@ -17,11 +17,9 @@ import time
 from collections.abc import Callable, Iterable
 
 from ..rig.scene import ConfigError
-from .sweep_spec import SweepSpec
+from .sweep_spec import SweepSpec, succeeded
 
 ENGINES = ("process", "ray")
-SUCCESS_PIXEL_PX = 1.0  # [px] a run succeeds with a final pixel error below this,
-SUCCESS_FORCE_N = 0.3  # [N] a final force error below this, not diverged, no safety stop
 RAY_OBJECT_STORE_BYTES = 100 * 1024**2  # a local Ray's object store: rows are small
 HEAD = ("case", "case_id", "law")  # results.csv's first columns, then the case's parameters,
 TAIL = ("success", "refused", "error", "wall_s", "cpu_s")  # then the metrics, then these
@@ -32,15 +30,6 @@ def is_timing_column(name: str) -> bool:
     """Columns that measure the machine, not the run: they differ between two runs of the
     same spec (`real_time_factor` and every name ending in `_s`)."""
     return name == "real_time_factor" or name.endswith("_s")
-
-
-def succeeded(metrics: dict) -> bool:
-    """Success: final pixel error < 1 px and final force error < 0.3 N, not diverged, and no
-    safety stop. (`safety_stops` is read here only; runs from before the metric had none.)"""
-    safety_stops = metrics.get("safety_stops", 0)
-    return bool(metrics["pixel_error_final_px"] < SUCCESS_PIXEL_PX
-                and metrics["force_error_final_N"] < SUCCESS_FORCE_N
-                and not metrics["diverged"] and int(safety_stops) == 0)
 
 
 def case_specs(spec: SweepSpec) -> list[dict]:

@@ -20,8 +20,7 @@ from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 from matplotlib.patches import Patch
 
-from .sweep import SUCCESS_FORCE_N, SUCCESS_PIXEL_PX
-from .sweep_spec import SweepSpec, lookup
+from .sweep_spec import SUCCESS_FORCE_N, SUCCESS_PIXEL_PX, SweepSpec, lookup
 
 LOG_FLOOR = 1e-4  # errors below this are drawn at it on the log axes
 GRAZING = 0.5  # |zeta . n| below which the runner flags a grazing view

@@ -50,6 +50,8 @@ from .sweep_checks import StartChecks
 
 SPEC_KEYS = ("base", "laws", "vision", "duration", "set", "grid", "random")
 SWEEPS_DIR = ASSETS_DIR / "sweeps"  # the shipped specs: slopes, gains, friction
+SUCCESS_PIXEL_PX = 1.0  # [px] a run succeeds with a final pixel error below this,
+SUCCESS_FORCE_N = 0.3  # [N] a final force error below this, not diverged, no safety stop
 
 
 @dataclass(frozen=True)
@@ -358,3 +360,12 @@ def load_spec(name_or_path: str | pathlib.Path) -> SweepSpec:
     return SweepSpec(path=path, base=base, laws=tuple(laws), vision=vision, fixed=fixed,
                      grid_keys=tuple(grid), random_keys=tuple(rand),
                      param_columns=columns or (), cases=tuple(cases))
+
+
+def succeeded(metrics: dict) -> bool:
+    """Success: final pixel error < 1 px and final force error < 0.3 N, not diverged, and no
+    safety stop. (`safety_stops` is read here only; runs from before the metric had none.)"""
+    safety_stops = metrics.get("safety_stops", 0)
+    return bool(metrics["pixel_error_final_px"] < SUCCESS_PIXEL_PX
+                and metrics["force_error_final_N"] < SUCCESS_FORCE_N
+                and not metrics["diverged"] and int(safety_stops) == 0)
