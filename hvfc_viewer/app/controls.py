@@ -1,6 +1,8 @@
 """The page's controls: the status line and the legend, the run controls (law, target mode,
-pause, resume, reset, the gizmo's link) and the gain sliders. Each callback validates its
-input and queues a command for the loop. Every target request, from any click, goes through
+pause, resume, reset, the gizmo's link) and the gain sliders. What a browser sends has
+passed the page's input funnel (inputs.py: of the control's type, inside its range, among
+its options) before a callback runs; each callback then checks what needs the loop's state
+and queues a command for the loop. Every target request, from any click, goes through
 `request_target`; every refused input through `refuse`, which records the reason, shows it
 in the status line and tells the browser that made the input (a notification to it alone).
 """
@@ -15,15 +17,17 @@ from collections.abc import Callable
 import numpy as np
 import viser
 
-from ..control.law import GAIN_MAX, PAPER_GAINS, Gains
+from ..control.law import F_D_RANGE, GAIN_MAX, PAPER_GAINS, Gains
 from ..control.layout import LAW_NAMES
+from ..rig.scene import ConfigError
 from ..sim.loop import Loop
 from ..sim.scenario import TargetConfig
 from .realtime import Published, RealtimeRunner
 
 GRAZING = 0.5  # |zeta . n| below this: force control degrades (Remark 2)
 GRAB_LINKS = tuple(f"panda_link{i}" for i in range(1, 8))
-# The sliders end at the gains' documented maxima (control/law.py GAIN_MAX)
+# The sliders end at the gains' documented maxima (control/law.py GAIN_MAX), f_d's at its
+# admissible range (F_D_RANGE); the input funnel holds a browser's values to these ranges
 BD_SCALE_MAX = GAIN_MAX["B_d"][0] / PAPER_GAINS["B_d"][0]
 KD_SCALE_MAX = GAIN_MAX["K_d"][0] / PAPER_GAINS["K_d"][0]
 OCCLUSION_LABEL = "hide the marker (occlusion)"
@@ -100,7 +104,7 @@ class Controls:
                 "K_v": gui.add_slider("K_v", 1.0, GAIN_MAX["K_v"], 0.5, float(g.K_v[0])),
                 "K_I": gui.add_slider("K_I", 1.0, GAIN_MAX["K_I"], 0.5, float(g.K_I[0])),
                 "k_f": gui.add_slider("k_f", 0.1, GAIN_MAX["k_f"], 0.05, float(g.k_f)),
-                "f_d": gui.add_slider("f_d [N]", 0.5, 30.0, 0.5, float(loop.f_d)),
+                "f_d": gui.add_slider("f_d [N]", *F_D_RANGE, 0.5, float(loop.f_d)),
                 "B_d": gui.add_slider("B_d scale", 0.1, BD_SCALE_MAX, 0.05, 1.0),
                 "K_d": gui.add_slider("K_d scale", 0.1, KD_SCALE_MAX, 0.05, 1.0),
             }
@@ -163,29 +167,30 @@ class Controls:
 
     async def _on_slider(self, name: str, event=None) -> None:
         slider = self.sliders[name]
-        value = slider.value
+        value = float(slider.value)  # (inside the slider's range: the input funnel)
         client = getattr(event, "client", None)
-        if (isinstance(value, bool) or not isinstance(value, (int, float))
-                or not math.isfinite(value) or value <= 0):
-            self.refuse(f"{name}: {value!r} is not a positive finite number", client)
-            slider.value = self._current_value(name)
-            return
-        value = float(value)
         if name == "f_d":
-            self.runner.submit(lambda loop: setattr(loop, "f_d", value))
-            return
-        if name in ("B_d", "K_d"):
-            base = np.array(PAPER_GAINS[name]) * value
-            change = {name: base}
-        elif name == "k_f":
-            change = {"k_f": value}
+            def apply(loop: Loop) -> None:
+                loop.f_d = value
         else:
-            change = {name: np.full(3, value)}
+            if name in ("B_d", "K_d"):
+                change = {name: np.array(PAPER_GAINS[name]) * value}
+            elif name == "k_f":
+                change = {"k_f": value}
+            else:
+                change = {name: np.full(3, value)}
 
-        def apply(loop: Loop) -> None:
-            loop.gains = loop.gains.replace(**change)
+            def apply(loop: Loop) -> None:
+                loop.gains = loop.gains.replace(**change)
 
-        self.runner.submit(apply)
+        def applied(loop: Loop) -> None:  # the loop's own check: a refusal, the slider back
+            try:
+                apply(loop)
+            except (ConfigError, ValueError) as exc:
+                self.refuse(f"{slider.label}: {exc}", client)
+                slider.value = self._current_value(name)
+
+        self.runner.submit(applied)
 
     def _current_value(self, name: str) -> float:
         g: Gains = self.loop.gains
@@ -197,11 +202,8 @@ class Controls:
             return float(g.k_f)
         return float(getattr(g, name)[0])
 
-    async def _on_law(self, event=None) -> None:
-        law = self.law.value
-        if law not in LAW_NAMES:
-            self.refuse(f"law: {law!r}", getattr(event, "client", None))
-            return
+    async def _on_law(self, _event=None) -> None:
+        law = self.law.value  # (one of LAW_NAMES: the input funnel)
         self.runner.submit(lambda loop: setattr(loop, "law_name", law))
 
     async def _on_mode(self, event=None) -> None:
@@ -225,20 +227,11 @@ class Controls:
         self._on_reset_hook()
         self.runner.reset()
 
-    async def _on_link(self, event=None) -> None:
-        link = self.link.value
-        if link not in GRAB_LINKS:
-            self.refuse(f"gizmo link: {link!r}", getattr(event, "client", None))
-            return
-        self.runner.select_link(link)
+    async def _on_link(self, _event=None) -> None:
+        self.runner.select_link(self.link.value)  # (one of GRAB_LINKS: the input funnel)
 
-    async def _on_occlusion(self, event=None) -> None:
-        hidden = self.occlusion.value
-        if not isinstance(hidden, bool):
-            self.refuse(f"occlusion: {hidden!r} is not true or false",
-                        getattr(event, "client", None))
-            self.occlusion.value = self.loop.marker_hidden
-            return
+    async def _on_occlusion(self, _event=None) -> None:
+        hidden = self.occlusion.value  # (true or false: the input funnel)
         self.runner.submit(lambda loop: loop.set_marker_hidden(hidden))
 
     # -- the status line -----------------------------------------------------------------

@@ -3,6 +3,9 @@
 controls, status and legend (`controls`), the live plots (`plots`), the record
 button (`recorder`).
 
+Every message a browser sends passes the page's input funnel (`inputs`) before viser
+handles it; the gizmo may be dragged at most GIZMO_REACH from the point it pulls.
+
 Threads: the `RealtimeRunner` thread owns the simulation; the page's callbacks (viser's
 event loop) only validate input and queue commands; a publisher thread turns the
 runner's latest `Published` record into scene and GUI updates at about 30 Hz and hands
@@ -20,6 +23,7 @@ import time
 
 import numpy as np
 import viser
+from viser import _messages
 
 from ..rig.plant import Plant
 from ..rig.raycast import RobotRaycast
@@ -27,14 +31,16 @@ from ..rig.scene import ConfigError
 from ..sim.loop import Loop
 from ..sim.scenario import Scenario, load_scenario
 from ..sim.targets import check_ellipse
+from .connections import Views
 from .controls import Controls
+from .inputs import InputFunnel
 from .mirror import SceneMirror, surface_hit
 from .plots import Plots
 from .realtime import RealtimeRunner, serve_until_interrupted
 from .recorder import DEFAULT_ROOT as DEFAULT_RECORDS
 from .recorder import Recorder
 from .software_gl import LIGHT_PAGE_QUERY, viser_server
-from .views import IMAGE_NODE, Views
+from .views import IMAGE_NODE
 
 __all__ = ["IMAGE_NODE", "App", "serve"]
 
@@ -47,6 +53,7 @@ DEFAULT_SCENARIO = "default"  # a shipped scenario's name
 SCENE_HZ = 15.0
 STATUS_HZ = 5.0
 PLOT_HZ = 2.5
+GIZMO_REACH = 2.0  # [m] a gizmo farther than this from the point it pulls is refused
 
 
 class App:
@@ -64,7 +71,9 @@ class App:
         self.loop = Loop(self.scenario, vision="render", plant=plant, log=False,
                          readout="window")
         self.runner = RealtimeRunner(self.loop, realtime=realtime)
-        self.server = viser_server(host, port)  # viser's page, lighter without a GPU
+        # viser's page, lighter without a GPU, behind the input funnel
+        self.inputs = InputFunnel()
+        self.server = viser_server(host, port, self.inputs)
         self.port = self.server.get_port()
         # The controls beside the 3D canvas, not over it: the picture-in-picture image and
         # the scene stay in view, and a narrower canvas is cheaper to draw.
@@ -72,6 +81,7 @@ class App:
         self._stop = threading.Event()
         self._publisher: threading.Thread | None = None
         self._dragging = False
+        self._drag_client: viser.ClientHandle | None = None  # told once a drag is clipped
         self.mirror = SceneMirror(self.server, self.scenario, plant, self.loop.camera)
         self.controls = Controls(self.server.gui, self.loop, self.runner,
                                  on_reset=self._on_reset)
@@ -89,6 +99,8 @@ class App:
         self.controls.admission = self._admit_pixel
         self.controls.ellipse_admission = self._admit_ellipse
         self.mirror.gizmo.on_update(self._on_drag)  # event.phase: "start", "update", "end"
+        self.inputs.report = self.refuse
+        self.inputs.checks[_messages.TransformControlsUpdateMessage] = self._admit_gizmo
 
     @property
     def refused(self) -> list[str]:
@@ -178,19 +190,37 @@ class App:
             px = p[:2]
         self.controls.request_target(float(px[0]), float(px[1]), client)
 
+    def _admit_gizmo(self, message) -> str | None:
+        """Why the gizmo may not be where a browser drags it (the input funnel's check,
+        after its fields'): farther than GIZMO_REACH from the point it pulls."""
+        pub = self.runner.latest()
+        if message.name != self.mirror.gizmo.name or pub is None or pub.grab_point is None:
+            return None
+        far = float(np.linalg.norm(np.asarray(message.position) - pub.grab_point))
+        if far > GIZMO_REACH:
+            return (f"gizmo: {far:.2f} m from the point it pulls (at most "
+                    f"{GIZMO_REACH:g} m)")
+        return None
+
     async def _on_drag(self, event) -> None:
         gizmo = self.mirror.gizmo
-        pos = np.array(gizmo.position, float)  # copy: viser mutates it in place
-        link = self.controls.link.value
+        pos = np.array(gizmo.position, float)  # copy: viser mutates it in place (finite,
+        link = self.controls.link.value  # and within reach: the input funnel)
         if event.phase == "end":
-            self._dragging = False
+            self._dragging, self._drag_client = False, None
             self.runner.grab(link, None)
             return
-        if not np.all(np.isfinite(pos)):
-            self.refuse("gizmo: non-finite position", event.client)
-            return
+        if event.phase == "start":
+            self._drag_client = event.client
         self._dragging = True
         self.runner.grab(link, pos)
+
+    def _tell_clipped(self, pub) -> None:
+        """Tell the dragging browser, once per drag, that its push is clipped."""
+        client = self._drag_client
+        if client is not None and getattr(pub, "push_clipped", False):
+            self._drag_client = None
+            self.refuse("gizmo: the push is clipped at the force limit", client)
 
     def _on_reset(self) -> None:
         self.plots.clear()
@@ -223,6 +253,7 @@ class App:
                                    if full and self.views.wants_picture() else None)
                         self.views.offer(frame, picture)
                         last_frame = frame_key
+                self._tell_clipped(pub)
                 if now >= next_scene or self._dragging:
                     self.mirror.update(pub, self._dragging)
                     next_scene = now + 1.0 / SCENE_HZ

@@ -52,6 +52,8 @@ import threading
 import viser
 from viser import _messages
 
+from .inputs import InputFunnel, Refused
+
 LIGHT_PIXEL_RATIO = 0.5
 LIGHT_PAGE_QUERY = f"?fixedDpr={LIGHT_PIXEL_RATIO:g}"
 FULL_PAGE_QUERY = "?fixedDpr=1"
@@ -186,28 +188,39 @@ def client_root() -> pathlib.Path | None:
         return root
 
 
-def viser_server(host: str, port: int) -> viser.ViserServer:
-    """A `viser.ViserServer` whose page is viser's own with HEAD_JS run first.
+def viser_server(host: str, port: int, inputs: InputFunnel | None = None) -> viser.ViserServer:
+    """A `viser.ViserServer` whose page is viser's own with HEAD_JS run first, and whose
+    every incoming message passes `inputs` (a new funnel if None; `inputs.server` is
+    then this server) before viser handles it (app/inputs.py).
 
     viser serves its client from a folder it names when it builds its websocket server and
-    has no option for another; so, while this builds the server, viser's websocket server
-    class is a subclass that names `client_root()` instead. Where that page cannot be made
-    (a viser whose page has no `<head>`), the server is viser's as it is, and the
-    connect-time script still lowers the pixel ratio."""
+    has no option for another, nor for a filter of what browsers send; so, while this
+    builds the server, viser's websocket server class is a subclass that names
+    `client_root()` instead (where that page can be made: else viser's page as it is, and
+    the connect-time script still lowers the pixel ratio), decodes each message with the
+    funnel and hands a refused one to the funnel instead of viser's handlers."""
     root = client_root()
-    if root is None:
-        return viser.ViserServer(host=host, port=port, verbose=False)
+    inputs = InputFunnel() if inputs is None else inputs
     with _patch_lock:  # (another thread's server may be building: its swap is undone first)
         stock = viser.infra.WebsockServer
 
-        class _WithHeadScript(stock):
+        class _Funnelled(stock):
             def __init__(self, *args, **kwargs):
-                if kwargs.get("http_server_root") is not None:
+                if root is not None and kwargs.get("http_server_root") is not None:
                     kwargs["http_server_root"] = root
+                kwargs["message_class"] = inputs  # its `deserialize` checks each message
                 super().__init__(*args, **kwargs)
 
-        viser.infra.WebsockServer = _WithHeadScript
+            async def _handle_incoming_message(self, client_id, message) -> None:
+                if isinstance(message, Refused):
+                    inputs.refused_from(client_id, message)
+                    return
+                await super()._handle_incoming_message(client_id, message)
+
+        viser.infra.WebsockServer = _Funnelled
         try:
-            return viser.ViserServer(host=host, port=port, verbose=False)
+            server = viser.ViserServer(host=host, port=port, verbose=False)
         finally:
             viser.infra.WebsockServer = stock
+    inputs.attach(server)
+    return server

@@ -217,13 +217,7 @@ class ClientView:
         self.leave_camera_view()
 
     async def _on_pip_choice(self, _event) -> None:
-        choice = self.pip_choice.value
-        if choice not in PIP_CHOICES:
-            if self._refuse is not None:
-                self._refuse(f"camera image: {choice!r} is not one of {PIP_CHOICES}",
-                             self.client)
-            self.pip_choice.value = self.pip_size
-            return
+        choice = self.pip_choice.value  # (one of PIP_CHOICES: the page's input funnel)
         with self._lock:
             self.pip_size = choice
         self._follow_camera()
@@ -360,55 +354,3 @@ class ClientView:
             frame = cv2.resize(frame, (w, h), interpolation=cv2.INTER_AREA)
         self.image.image = frame
         return "panel"
-
-
-class Views:
-    """The `ClientView` of every connected browser."""
-
-    def __init__(self, server: viser.ViserServer, camera: PinholeCamera, fovy: float,
-                 gui_order: float,
-                 refuse: Callable[[str, viser.ClientHandle], None] | None = None,
-                 want_frame: Callable[[bool, int], None] = lambda depth, scale: None,
-                 on_pixel: Callable[[float, float, viser.ClientHandle], None] | None = None
-                 ) -> None:
-        self._server, self.camera, self.fovy, self.gui_order = server, camera, fovy, gui_order
-        self._refuse, self._want_frame, self._on_pixel = refuse, want_frame, on_pixel
-        self._views: dict[int, ClientView] = {}
-        self._lock = threading.Lock()
-        server.on_client_connect(self._connect)
-        server.on_client_disconnect(self._disconnect)
-
-    def _connect(self, client: viser.ClientHandle) -> None:
-        cid = client.client_id
-        view = ClientView(client, self.camera, self.fovy, self.gui_order,
-                          connected=lambda: cid in self._server.get_clients(),
-                          refuse=self._refuse, want_frame=self._want_frame,
-                          on_pixel=self._on_pixel)
-        with self._lock:
-            self._views[client.client_id] = view
-
-    def _disconnect(self, client: viser.ClientHandle) -> None:
-        with self._lock:
-            view = self._views.pop(client.client_id, None)
-        if view is not None:
-            view.close()
-
-    def get(self, client_id: int) -> ClientView | None:
-        with self._lock:
-            return self._views.get(client_id)
-
-    def all(self) -> list[ClientView]:
-        with self._lock:
-            return list(self._views.values())
-
-    def wants_picture(self) -> bool:
-        """Whether a browser is in a camera view (and so needs the camera view's picture)."""
-        return any(view.mode == "camera" for view in self.all())
-
-    def offer(self, frame: np.ndarray, picture: np.ndarray | None = None) -> None:
-        for view in self.all():
-            view.offer(frame, picture)
-
-    def close(self) -> None:
-        for view in self.all():
-            view.close()
