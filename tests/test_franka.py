@@ -112,7 +112,7 @@ def test_hold_a_posture_and_a_step_within_the_limits(server, gravity):
     print(f"\nfranka-sim: {ticks / wall:.0f} ticks/s ({wall:.1f} s wall for "
           f"{times[-1] - times[0]:.1f} s robot time), missed {missed}; compute p50/p99 "
           f"{np.percentile(compute, 50) * 1e6:.0f}/{np.percentile(compute, 99) * 1e6:.0f} us;"
-          f" max rate {rate:.1f} Nm/s; posture error before the step "
+          f" max rate {rate:.3f} Nm/s; posture error before the step "
           f"{max(errors[200:step_at]):.1e} rad, settled {settled:.1e} rad")
 
 
