@@ -71,12 +71,16 @@ def test_commands_from_other_threads_apply_and_bad_ones_are_recorded(loop):
             time.sleep(0.01)
         assert loop.f_d == 5.0
         assert "unknown link 'panda_link9'" in r.errors[-1]
-        r.submit(lambda lp: setattr(lp, "f_d", float("nan")))  # refused, f_d kept
-        t0 = time.time()
-        while "f_d: must be a finite force" not in r.errors[-1] and time.time() - t0 < 5:
-            time.sleep(0.01)
-        assert "f_d: must be a finite force > 0 N, got nan" in r.errors[-1]
-        assert loop.f_d == 5.0
+        for bad, says in ((float("nan"), "must be finite, got nan"),  # refused, f_d kept
+                          (200.0, "must be <= 30.0, got 200.0"),
+                          (1e308, "must be <= 30.0, got 1e+308"),
+                          (0.1, "must be >= 0.5, got 0.1")):
+            r.submit(lambda lp, bad=bad: setattr(lp, "f_d", bad))
+            t0 = time.time()
+            while f"f_d: {says}" not in r.errors[-1] and time.time() - t0 < 5:
+                time.sleep(0.01)
+            assert r.errors[-1] == f"ConfigError: f_d: {says} (admissible: 0.5 to 30 N)"
+        assert loop.f_d == 5.0 and loop.force_bound == 15.0
         r.submit(lambda lp: setattr(lp, "law_name", "lqr"))
         t0 = time.time()
         while "law: expected one of" not in r.errors[-1] and time.time() - t0 < 5:
@@ -206,6 +210,53 @@ def test_a_display_frame_comes_at_the_largest_resolution_asked_for(loop):
         for bad in (0, 3, 1.5, 2.0, True, None):
             with pytest.raises(ValueError, match=re.escape(f"expected one of {DISPLAY_SCALES}")):
                 r.want_frame(False, bad)
+        assert r.alive
+    finally:
+        r.stop()
+
+
+def test_a_gizmo_dragged_far_away_pulls_at_most_the_maximum_and_says_so(loop):
+    """The gizmo at (1e6, 1e6, 1e6) m (it used to pull with 2.6e8 N: MuJoCo reset itself):
+    the spring's force is clipped to DISTURBANCE_MAX_N, `push_clipped` says so, the physics
+    stays sound and time runs on; a position that is not finite is refused; near the link
+    the spring is the spring."""
+    from hvfc_viewer.rig.plant import DISTURBANCE_MAX_N
+
+    r = RealtimeRunner(loop)
+    r.start()
+    try:
+        def published(until):
+            t0 = time.monotonic()
+            while not until(p := r.latest()):
+                assert time.monotonic() - t0 < 5.0, "not published"
+                time.sleep(0.005)
+            return p
+
+        published(lambda p: p is not None)
+        for far in ((1e6, 1e6, 1e6), (-1e308, 1e308, 1e308)):
+            r.grab("panda_link5", np.array(far))
+            p = published(lambda p, far=far: p.push_clipped and p.grab_point is not None
+                          and np.all(np.sign(p.spring_force) == np.sign(far)))
+            assert np.linalg.norm(p.spring_force) == pytest.approx(DISTURBANCE_MAX_N)
+        times = [published(lambda p, s=p.seq + k: p.seq > s).snapshot.t for k in range(10)]
+        assert np.all(np.diff(times) > 0.0)
+        assert loop.plant.unstable is None and loop.safety_reason != "simulation unstable"
+        r.grab("panda_link5", np.array([np.nan, 0.0, 0.0]))
+        t0 = time.monotonic()
+        while "gizmo position" not in (r.errors[-1] if r.errors else ""):
+            assert time.monotonic() - t0 < 5.0
+            time.sleep(0.01)
+        assert r.errors[-1] == ("ValueError: gizmo position: expected 3 finite numbers [m], "
+                                "got [nan, 0.0, 0.0]")
+        r.grab("panda_link5", None)
+        p = published(lambda p: not p.push_clipped and not p.spring_force.any())
+        r.reset()
+        published(lambda p: not p.snapshot.stopped and p.snapshot.t < 0.5)
+        point = r.latest().grab_point
+        r.grab("panda_link5", point + np.array([0.0, 0.0, 0.1]))
+        p = published(lambda p: p.spring_force.any())
+        assert not p.push_clipped
+        assert np.linalg.norm(p.spring_force) == pytest.approx(15.0, rel=0.05)  # 150 N/m
         assert r.alive
     finally:
         r.stop()

@@ -229,6 +229,9 @@ def hvfc_cli(*args, cwd=None):
     ("[target]\nellipse_p1 = [200, 260]\nellipse_p2 = [560, 330]\n",
      "target.ellipse_p1, target.ellipse_p2: the ellipse leaves the admissible set"),
     ("[safety]\nmax_force_N = 9\n", "force.f_d: 8 N is too close to safety.max_force_N"),
+    ("[force]\nf_d = 200\n", "force.f_d: must be <= 30.0, got 200 (admissible: 0.5 to 30 N)"),
+    ("[safety]\nmax_force_N = 1e308\n", "safety.max_force_N: must be <= 90.0, got 1e+308"),
+    ("[[disturbance]]\nforce = [0, 1e9, 0]\n", "disturbance[0].force: at most 100 N"),
     ("[sensors]\ntau_e = \"guess\"\n", "sensors.tau_e: expected one of ('exact', 'observer')"),
     ("[[occlusion]]\nstart = 2\nstop = 1\n", "occlusion[0].stop: must be after start"),
     ("[surface]\npoint = [0.5826, 0.1577, 0.2800]\nrpy_deg = [-20, 0, 0]\n",
@@ -241,6 +244,34 @@ def test_bad_gains_targets_and_keys_exit_2_naming_them(tmp_path, toml, message):
     assert r.returncode == 2, r.stderr
     assert "Traceback" not in r.stderr
     assert message in r.stderr, r.stderr
+
+
+def test_no_force_bound_is_above_three_times_the_largest_admissible_f_d():
+    """f_d = 200 N or 1e308 from the page used to be taken, and 3 f_d with it (|F_e|
+    reached 111-114 N): now the set point is refused outside F_D_RANGE, in a file and
+    from the page alike, and a fixed bound is at most 3 x its top."""
+    from hvfc_viewer.control.law import F_D_RANGE
+    from hvfc_viewer.control.safety import FORCE_BOUND_FACTOR, MAX_FORCE_BOUND_N
+
+    assert MAX_FORCE_BOUND_N == FORCE_BOUND_FACTOR * F_D_RANGE[1] == 90.0
+    for value in (F_D_RANGE[0] - 1e-9, F_D_RANGE[1] * (1 + 1e-12), 200.0, 1e308, -8.0,
+                  0.0, float("nan"), float("inf")):
+        with pytest.raises(ConfigError, match=r"^force\.f_d: .* \(admissible: 0.5 to 30 N\)"):
+            scenario_from_dict({"force": {"f_d": value}})
+    with pytest.raises(ConfigError, match="safety.max_force_N: must be <= 90.0"):
+        SafetyConfig(max_force_N=90.001)
+    loop = Loop(scenario_from_dict({"duration": 0.01}), vision="project", log=False)
+    try:
+        for value in (200.0, 1e308, 0.49, "8", True):
+            with pytest.raises(ConfigError, match=r"^f_d: .* \(admissible: 0.5 to 30 N\)"):
+                loop.f_d = value
+        assert loop.f_d == 8.0
+        for value in F_D_RANGE:
+            loop.f_d = value
+            assert loop.force_bound == FORCE_BOUND_FACTOR * value <= MAX_FORCE_BOUND_N
+    finally:
+        loop.plant.close()
+    assert SafetyConfig(max_force_N=90.0).force_bound(F_D_RANGE[1]) == 90.0
 
 
 def test_the_gain_ranges_are_the_sliders():

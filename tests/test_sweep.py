@@ -392,7 +392,8 @@ def test_a_run_that_raises_is_a_row_and_the_sweep_goes_on(tmp_path):
     bad = {**specs[0], "doc": {**specs[0]["doc"], "force": {"f_d": -1.0}}}
     row = run_case(bad)
     assert row["success"] is False and row["law"] == "hvfc" and row["case"] == 0
-    assert row["error"] == "ConfigError: force.f_d: must be > 0.0, got -1.0"
+    assert row["error"] == ("ConfigError: force.f_d: must be >= 0.5, got -1.0 (admissible: 0.5 "
+                            "to 30 N)")
     assert row["wall_s"] >= 0.0 and row["cpu_s"] >= 0.0
 
 

@@ -25,6 +25,7 @@ and says so in `Published.behind`.
 from __future__ import annotations
 
 import collections
+import math
 import signal
 import threading
 import time
@@ -32,6 +33,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..rig.plant import DISTURBANCE_MAX_N
 from ..sim.loop import Loop, Snapshot
 
 MAX_LAG = 0.1  # [s] behind wall clock by more than this: drop the deficit
@@ -61,6 +63,7 @@ class Published:
     behind: bool  # slower than real time: a deficit was dropped within the last second
     paused: bool
     spring_force: np.ndarray  # [N] world, the gizmo's force on the link
+    push_clipped: bool  # the gizmo's spring asks for more than DISTURBANCE_MAX_N: clipped
 
 
 class RealtimeRunner:
@@ -78,6 +81,7 @@ class RealtimeRunner:
         self._latest: Published | None = None
         self._seq = 0
         self._spring: tuple[str, np.ndarray] | None = None  # (link, gizmo world position)
+        self._push_clipped = False  # the spring's force was clipped on the last tick
         self._grab_link = "panda_link5"
         self._rtf_samples: collections.deque[tuple[float, float]] = collections.deque()
         self._behind = False
@@ -137,13 +141,18 @@ class RealtimeRunner:
         self.submit(do)
 
     def grab(self, link: str, gizmo_world: np.ndarray | None) -> None:
-        """Spring from the gizmo to `link`'s grab point; None releases it (force 0)."""
+        """Spring from the gizmo to `link`'s grab point; None releases it (force 0). Its
+        force is at most DISTURBANCE_MAX_N (`Published.push_clipped` says when it is
+        clipped); a position that is not 3 finite numbers is refused (`errors`)."""
         pos = None if gizmo_world is None else np.array(gizmo_world, float)
 
         def do(loop: Loop) -> None:
             if pos is None:
                 self._spring = None
                 loop.plant.set_disturbance(None)
+            elif pos.shape != (3,) or not np.all(np.isfinite(pos)):
+                raise ValueError(f"gizmo position: expected 3 finite numbers [m], "
+                                 f"got {pos.tolist()}")
             else:
                 loop.plant.set_disturbance(link, np.zeros(3))  # validates the name
                 self._spring = (link, pos)
@@ -177,11 +186,17 @@ class RealtimeRunner:
 
     # -- the thread ----------------------------------------------------------------------
     def _apply_spring(self) -> None:
+        """The gizmo's spring on its link, its force clipped to DISTURBANCE_MAX_N (a gizmo
+        dragged far away pulls as a person's push at most, never so hard the physics
+        fails)."""
         link, target = self._spring
         plant = self.loop.plant
         bid = plant.model.body(link).id
-        point = plant.data.xipos[bid]
-        plant.set_disturbance(link, self.spring_stiffness * (target - point))
+        stretch = target - plant.data.xipos[bid]
+        length = math.hypot(*stretch.tolist())  # (no overflow, however far the gizmo)
+        self._push_clipped = self.spring_stiffness * length > DISTURBANCE_MAX_N
+        scale = DISTURBANCE_MAX_N / length if self._push_clipped else self.spring_stiffness
+        plant.set_disturbance(link, scale * stretch)
 
     def _grab_point(self) -> np.ndarray:
         plant = self.loop.plant
@@ -220,7 +235,8 @@ class RealtimeRunner:
             image_time=self._image_time if self._image is not None else -1.0,
             depth=self._depth, depth_time=self._depth_time if self._depth is not None else -1.0,
             body_pos=d.xpos.copy(), body_quat=d.xquat.copy(), grab_point=self._grab_point(),
-            rtf=self._rtf(), behind=self._behind, paused=self._paused, spring_force=force)
+            rtf=self._rtf(), behind=self._behind, paused=self._paused, spring_force=force,
+            push_clipped=self._push_clipped and self._spring is not None)
 
     def _rtf(self) -> float:
         s = self._rtf_samples

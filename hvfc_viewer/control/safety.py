@@ -18,7 +18,8 @@ than `trip_ms` (the force bound, the tip or joint speed, a joint at its limit, a
 saturated, non-finite commands refused; counted with a leak, `count_limits`, so that an
 oscillation hitting a limit again and again counts too) trips a **safe stop**: gravity
 compensation plus joint damping, through the torque guard (so the torque slews at the rate
-limit), latched until `Loop.reset`. Its reason is kept (`layout.REASONS`).
+limit), latched until `Loop.reset`. Its reason is kept (`layout.REASONS`). The plant's
+physics going unstable (`rig.plant.Plant.unstable`) is a safe stop too (`stop_unstable`).
 """
 
 from __future__ import annotations
@@ -31,6 +32,7 @@ from numba import njit
 
 from ..rig.robot import JOINT_SPEED_LIMITS, NQ
 from ..rig.scene import ConfigError, number
+from .law import F_D_RANGE
 from .layout import (
     A1,
     A2,
@@ -61,6 +63,7 @@ from .layout import (
     P_VTIP,
     REASON_NON_FINITE,
     REASON_OVERSPEED,
+    REASON_UNSTABLE,
     S_OVER,
     S_REFLEX,
     Z_ACTIVE,
@@ -75,6 +78,8 @@ _A1, _A2 = A1, A2
 REFLEX_RELEASE = 0.5  # the force-bound reflex releases below this share of F_max
 REFLEX_TICKS = 3  # ... and acts once the bound has been passed this many ticks in a row
 FORCE_BOUND_FACTOR = 3.0  # the default force bound: this many times f_d
+# [N] no force bound of the safety layer is above this: 3 x the largest admissible f_d
+MAX_FORCE_BOUND_N = FORCE_BOUND_FACTOR * F_D_RANGE[1]
 VISION_FADE_OUT_S = 0.1  # [s] the vision terms fade out over this long once the marker
 VISION_FADE_IN_S = 0.3  # is lost, and back in over this long once it is seen again
 
@@ -83,7 +88,8 @@ VISION_FADE_IN_S = 0.3  # is lost, and back in over this long once it is seen ag
 class SafetyConfig:
     """The safety layer's limits (scenario table `[safety]`; units in brackets)."""
 
-    max_force_N: float | None = None  # [N] force bound; None: 3 f_d (following f_d)
+    max_force_N: float | None = None  # [N] force bound, at most MAX_FORCE_BOUND_N; None:
+    # 3 f_d (following f_d)
     reflex_gain: float = 2.0  # [-] pull-back force per newton above F_max / 2
     max_tip_speed: float = 0.5  # [m/s] tool-tip speed limit
     tip_brake: float = 200.0  # [N s/m] brake beyond it
@@ -97,8 +103,8 @@ class SafetyConfig:
     def __post_init__(self) -> None:
         if self.max_force_N is not None:
             object.__setattr__(self, "max_force_N",
-                               number("safety.max_force_N", self.max_force_N, 0.0, 1000.0,
-                                      lo_open=True))
+                               number("safety.max_force_N", self.max_force_N, 0.0,
+                                      MAX_FORCE_BOUND_N, lo_open=True))
         checks = dict(reflex_gain=(0.0, 100.0), max_tip_speed=(0.0, 2.0),
                       tip_brake=(0.0, 5000.0), trip_ms=(1.0, 10000.0),
                       stop_damping=(0.0, 200.0), joint_brake=(0.0, 100.0),
@@ -249,3 +255,12 @@ def stop_torque(params, M, dq, g, tau):
     for k in range(NQ):
         tau[k] = (g[k] - params[P_BSTOP] * M[k, k] * dq[k] if math.isfinite(dq[k])
                   else g[k])
+
+
+def stop_unstable(zstate: np.ndarray) -> None:
+    """Latch a safe stop because the plant's physics went unstable (called by the loop, in
+    Python, the tick it happens). Its reason replaces one latched before: the states
+    that reason was judged on came from physics that was already failing."""
+    if zstate[Z_STOP] == 0.0:
+        zstate[Z_STOPS] += 1.0
+    zstate[Z_STOP], zstate[Z_REASON] = 1.0, float(REASON_UNSTABLE)

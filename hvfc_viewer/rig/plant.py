@@ -10,6 +10,11 @@ the sensors in the conventions of the paper's notes:
 
 Both describe the last completed physics step (MuJoCo computes sensors before it
 integrates), i.e. they are one tick (1 ms) old, like a real 1 kHz sensor.
+
+An unstable step (MuJoCo's warning of a NaN, infinite or huge position, velocity or
+acceleration) never resets the simulation behind its users' backs, as MuJoCo's auto-reset
+would (time back to 0, the arm at MuJoCo's zero pose): the plant freezes at the state
+before that step, at rest, its time still running, and says so (`unstable`) until `reset`.
 """
 
 from __future__ import annotations
@@ -34,6 +39,16 @@ from .world import (
 )
 
 _ELLIPTIC = int(mujoco.mjtCone.mjCONE_ELLIPTIC)
+# [N] the largest disturbance force a scenario or the page's gizmo may apply to a link:
+# about what a person pushes a Panda's link with (ISO/TS 15066 allows 140-160 N quasi-
+# static on the hand and arm), above what the arm's motors resist (87 Nm at ~0.5-0.8 m:
+# 110-170 N at the tool), and far below what the physics cannot integrate at 1 kHz
+# (the default scene stays stable at 10x this on every link: tests/test_unstable.py).
+DISTURBANCE_MAX_N = 100.0
+# MuJoCo's warnings of an unstable step (mjData.warning counters), and their descriptions
+_UNSTABLE_WARNINGS = {int(mujoco.mjtWarning.mjWARN_BADQPOS): "position",
+                      int(mujoco.mjtWarning.mjWARN_BADQVEL): "velocity",
+                      int(mujoco.mjtWarning.mjWARN_BADQACC): "acceleration"}
 
 
 class _SensorViews:
@@ -42,7 +57,8 @@ class _SensorViews:
     access costs ~0.2 us)."""
 
     __slots__ = ("data", "ctrl", "sensordata", "ft_xmat", "force_adr", "acc_adr", "hand_mass",
-                 "geom_body", "nv", "qfrc_constraint", "point_contacts")
+                 "geom_body", "nv", "qfrc_constraint", "point_contacts", "qpos", "qpos_before",
+                 "warnings")
 
     def __init__(self, plant: Plant) -> None:
         m, d = plant.model, plant.data
@@ -55,6 +71,10 @@ class _SensorViews:
         self.geom_body = m.geom_bodyid.tolist()
         self.nv = m.nv
         self.qfrc_constraint = d.qfrc_constraint
+        self.qpos = d.qpos
+        self.qpos_before = np.empty_like(d.qpos)  # the state before the step, to freeze at
+        # The warning counters of an unstable step (live views: mj_resetData zeroes them)
+        self.warnings = tuple(d.warning[k] for k in _UNSTABLE_WARNINGS)
         # No contact has torsional or rolling friction rows (condim <= 3): each contact's
         # rows are its force, so J^T of all contact rows is the contacts' joint torque.
         self.point_contacts = bool(m.geom_condim.max(initial=1) <= 3
@@ -101,6 +121,9 @@ class Plant(CameraRenders):
         for g in range(6):
             self._scene_option.geomgroup[g] = g in (GROUP_WORLD, GROUP_MARKER, GROUP_VISUAL)
             self._scene_option.sitegroup[g] = 0
+        # Never MuJoCo's silent reset of an unstable step: `step` freezes instead
+        m.opt.disableflags |= int(mujoco.mjtDisableBit.mjDSBL_AUTORESET)
+        self.unstable: str | None = None  # why and when the physics went unstable
         self._v = _SensorViews(self)  # the arrays the 1 kHz sensor methods read
         self.reset()
 
@@ -111,6 +134,7 @@ class Plant(CameraRenders):
         mujoco.mj_resetData(self.model, self.data)  # the surface back home, too
         self.data.qpos[:] = q0
         self.set_disturbance(None)
+        self.unstable = None
         mujoco.mj_forward(self.model, self.data)
 
     # -- the surface ---------------------------------------------------------------------
@@ -140,14 +164,40 @@ class Plant(CameraRenders):
 
     def step(self, tau: np.ndarray) -> None:
         """One physics step with joint torques `tau` [Nm] (the motors clip to the limits),
-        and the joints' identified friction if the scene has it."""
+        and the joints' identified friction if the scene has it. Once unstable (`unstable`),
+        only the time advances: the state stays frozen until `reset`."""
         v = self._v
+        d = v.data
+        if self.unstable is not None:
+            d.time += self.dt
+            return
         v.ctrl[:] = tau
         if self._friction:
-            v.data.qfrc_applied[:] = -joint_friction(v.data.qvel)
+            d.qfrc_applied[:] = -joint_friction(d.qvel)
         if self._disturbance is not None:
             self._apply_disturbance()
-        mujoco.mj_step(self.model, v.data)
+        np.copyto(v.qpos_before, v.qpos)
+        mujoco.mj_step(self.model, d)
+        w_pos, w_vel, w_acc = v.warnings  # a few ints: ~0.5 us a step
+        if w_pos.number or w_vel.number or w_acc.number:
+            self._freeze(d.time - self.dt)
+
+    def _freeze(self, t: float) -> None:
+        """The step from `t` was unstable: back to the state before it, at rest, no applied
+        force or torque (the sensors then read a resting arm), the time at t + dt."""
+        d = self.data
+        what = [f"{name} (DOF {d.warning[k].lastinfo})"
+                for k, name in _UNSTABLE_WARNINGS.items() if d.warning[k].number]
+        self.unstable = f"MuJoCo: NaN, infinite or huge {', '.join(what)} at t = {t:.3f} s"
+        d.qpos[:] = self._v.qpos_before
+        d.qvel[:] = 0.0
+        d.ctrl[:] = 0.0
+        d.qfrc_applied[:] = 0.0
+        d.xfrc_applied[:] = 0.0
+        d.qacc_warmstart[:] = 0.0
+        d.time = t
+        mujoco.mj_forward(self.model, d)
+        d.time = t + self.dt
 
     # -- disturbance ---------------------------------------------------------------------
     def set_disturbance(self, link: str | None, force: np.ndarray | None = None,
@@ -170,7 +220,7 @@ class Plant(CameraRenders):
             names = [self.model.body(i).name for i in sorted(self._robot_bodies)]
             raise ValueError(f"{link!r} is not a robot link; valid: {names}")
         f = np.asarray(force, float).reshape(3)
-        if not np.all(np.isfinite(f)):
+        if not np.all(np.isfinite(f)):  # (its size: the inputs' limit, DISTURBANCE_MAX_N)
             raise ValueError(f"disturbance force must be finite, got {f}")
         lever = (np.zeros(3) if point_in_link is None
                  else np.asarray(point_in_link, float).reshape(3) - self.model.body_ipos[bid])

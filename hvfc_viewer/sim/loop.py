@@ -24,6 +24,7 @@ import numpy as np
 
 from ..control import layout as lay
 from ..control.law import TorqueGuard
+from ..control.safety import stop_unstable
 from ..control.step import controller_step
 from ..rig.camera import PinholeCamera
 from ..rig.plant import Plant
@@ -290,6 +291,10 @@ class Loop(Settings, Recording):
         if refused:
             guard.rejected += 1
         plant.step(row[_TAU])
+        if plant.unstable is not None and self._zstate[lay.Z_REASON] != lay.REASON_UNSTABLE:
+            stop_unstable(self._zstate)  # the plant froze: never a silent reset
+            self._stopped_seen = True
+            self.note("safe_stop", reason=self.safety_reason, detail=plant.unstable)
         row[_T] = t
         row[_P_MEAS] = p_meas if p_meas is not None else np.nan
         row[_P_TRUE] = p_true

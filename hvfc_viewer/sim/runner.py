@@ -66,7 +66,9 @@ def compute_metrics(loop: Loop, wall_s: float) -> dict:
     width = max(cam.width, cam.height)
     finite = bool(np.all(np.isfinite(a["tau"])) and np.all(np.isfinite(a["q"])))
     zeta_n_min = np.min(np.abs(a["zeta"][after] @ n))
-    diverged = (not finite or loop.guard.rejected > 0 or bool(np.nanmax(e_px[after]) > width / 2))
+    unstable = loop.plant.unstable  # the physics failed (the plant froze): diverged
+    diverged = (not finite or unstable is not None or loop.guard.rejected > 0
+                or bool(np.nanmax(e_px[after]) > width / 2))
     return {
         "pixel_error_final_px": float(np.mean(e_px[final])),
         "pixel_error_rms_px": float(np.sqrt(np.mean(e_px[after] ** 2))),
@@ -96,6 +98,7 @@ def compute_metrics(loop: Loop, wall_s: float) -> dict:
             (a["tau_e"] - a["tau_e_true"]) ** 2, axis=1)))),
         "refused_commands": int(loop.guard.rejected),
         "diverged": bool(diverged),
+        "simulation_unstable": unstable,  # None, or why and when (rig/plant.py)
         "real_time_factor": float(t[-1] + loop.dt) / wall_s if wall_s > 0 else float("inf"),
         "steps": int(loop.steps),
         "law": loop.law_name,

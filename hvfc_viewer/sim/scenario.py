@@ -16,15 +16,17 @@ import numpy as np
 import tomllib
 
 from ..control.extended import ExtendedGains
-from ..control.law import LAW_NAMES, PAPER_GAINS, Gains
+from ..control.law import F_D_RANGE, LAW_NAMES, PAPER_GAINS, Gains
 from ..control.safety import SafetyConfig
 from ..paths import SCENARIOS_DIR
+from ..rig.plant import DISTURBANCE_MAX_N
 from ..rig.robot import Q0_DEG
 from ..rig.scene import CameraConfig, ConfigError, SceneConfig, SurfaceConfig, number, vector
 from ..rig.sensors import SensorConfig
 from .faults import Occlusion, SurfaceMotion, parse_occlusions, parse_surface_motions
 
 DISTURBANCE_PROFILES = ("constant", "sine")
+DURATION_MAX_S = 3600.0  # [s] a run's longest simulated duration (its log: ~2.2 GB)
 
 
 @dataclass(frozen=True)
@@ -169,6 +171,23 @@ def _array_of_tables(doc: dict, name: str) -> list[dict]:
     return [_check_keys(f"[[{name}]] #{i + 1}", tb, _TABLES[name]) for i, tb in enumerate(raw)]
 
 
+def run_duration(key: str, value) -> float:
+    """[s] a run's simulated duration, in (0, DURATION_MAX_S], or ConfigError naming `key`
+    (the scenario's `duration` and the command line's --duration alike)."""
+    return number(key, value, 0.0, DURATION_MAX_S, lo_open=True)
+
+
+def force_set_point(key: str, value) -> float:
+    """[N] a force set point f_d within F_D_RANGE (control/law.py), or ConfigError naming
+    `key` and the range: the safety layer's force bound 3 f_d follows only admitted values
+    (the scenario's force.f_d and the loop's setter alike)."""
+    lo, hi = F_D_RANGE
+    try:
+        return number(key, value, lo, hi)
+    except ConfigError as exc:
+        raise ConfigError(f"{exc} (admissible: {lo:g} to {hi:g} N)") from None
+
+
 def _law(value) -> str:
     if value not in LAW_NAMES:
         raise ConfigError(f"controller.law: expected one of {LAW_NAMES}, got {value!r}")
@@ -206,7 +225,7 @@ def scenario_from_dict(doc: dict) -> Scenario:
             raise ConfigError("force.direction: must not be the zero vector")
         direction = tuple(d / np.linalg.norm(d))
     force = ForceConfig(
-        f_d=number("force.f_d", f.get("f_d", 8.0), 0.0, 200.0, lo_open=True),
+        f_d=force_set_point("force.f_d", f.get("f_d", 8.0)),
         direction=direction,
         approach_speed=number("force.approach_speed", f.get("approach_speed", 0.03), 0.0, 1.0,
                               lo_open=True),
@@ -248,15 +267,18 @@ def scenario_from_dict(doc: dict) -> Scenario:
         if profile not in DISTURBANCE_PROFILES:
             raise ConfigError(f"{where}.profile: expected one of {DISTURBANCE_PROFILES}, "
                               f"got {profile!r}")
+        force_ = vector(f"{where}.force", dd.get("force", (0.0, 0.0, 0.0)), 3)
+        if math.hypot(*force_) > DISTURBANCE_MAX_N:
+            raise ConfigError(f"{where}.force: at most {DISTURBANCE_MAX_N:g} N (a person's "
+                              f"push), got {math.hypot(*force_):.4g} N")
         dists.append(Disturbance(
             link=number(f"{where}.link", dd.get("link", 5), 1, 7, integer=True),
-            force=vector(f"{where}.force", dd.get("force", (0.0, 0.0, 0.0)), 3),
-            start=start, stop=stop, profile=profile))
+            force=force_, start=start, stop=stop, profile=profile))
     safety = SafetyConfig(**t["safety"])
     safety.check_set_point(force.f_d)
 
     return Scenario(
-        duration=number("duration", doc.get("duration", 10.0), 0.0, 3600.0, lo_open=True),
+        duration=run_duration("duration", doc.get("duration", 10.0)),
         scene=scene, law=law, gains=gains,
         q_d_deg=vector("controller.q_d_deg", q_d, 7) if q_d is not None else None,
         force=force, target=target, disturbances=tuple(dists),

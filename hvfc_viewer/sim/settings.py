@@ -8,12 +8,11 @@ thread is recorded and the loop runs on (`app.realtime.RealtimeRunner.submit`).
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 
 from ..control import layout as lay
 from ..control.law import LAW_IDS, Gains
+from .scenario import force_set_point
 
 
 class Settings:
@@ -72,9 +71,7 @@ class Settings:
 
     @f_d.setter
     def f_d(self, value: float) -> None:
-        value = float(value)
-        if not (math.isfinite(value) and value > 0.0):
-            raise ValueError(f"f_d: must be a finite force > 0 N, got {value!r}")
+        value = force_set_point("f_d", value)  # the range of the scenario's force.f_d
         self.scenario.safety.check_set_point(value)
         self._fparams[lay.F_FD] = value
         self.note("f_d", f_d=value)
