@@ -26,6 +26,44 @@ def _version() -> str:
         return "unknown (not installed)"
 
 
+PORT_RANGE = (0, 65535)  # 0: any free port
+WORKERS_MAX = 256  # parallel runs of a sweep
+
+
+def _flag(check, integer: bool = False):
+    """An argparse `type` for a numeric flag: the text as a number, then `check(key,
+    value)` (the validation of the matching scenario key, sim/scenario.py, or a range
+    here); a refusal exits 2 naming the flag (argparse adds "argument --flag: ")."""
+
+    def parse(text: str):
+        from .rig.scene import ConfigError
+
+        try:
+            value = int(text) if integer else float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(
+                f"expected {'an integer' if integer else 'a number'}, got {text!r}") from None
+        try:
+            return check("value", value)
+        except ConfigError as exc:  # "value: must be ..." -> "must be ..."
+            raise argparse.ArgumentTypeError(str(exc).removeprefix("value: ")) from None
+
+    parse.__name__ = "integer" if integer else "number"
+    return parse
+
+
+def _duration(key: str, value: float) -> float:
+    from .sim.scenario import run_duration
+
+    return run_duration(key, value)
+
+
+def _range(lo: int, hi: int | None):
+    from .rig.scene import number
+
+    return lambda key, value: number(key, value, lo, hi, integer=True)
+
+
 def _run(args: argparse.Namespace) -> int:
     from .sim.runner import run
     from .sim.scenario import load_scenario
@@ -34,6 +72,10 @@ def _run(args: argparse.Namespace) -> int:
     metrics = run(scenario, vision=args.vision, law=args.law, duration=args.duration,
                   out=args.out, readout=args.readout)
     print(json.dumps(metrics))
+    if metrics["simulation_unstable"] is not None:
+        print(f"hvfc run: the simulation went unstable ({metrics['simulation_unstable']}); "
+              f"the plant froze there and the run is reported as diverged", file=sys.stderr)
+        return 1
     return 0
 
 
@@ -181,7 +223,8 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--readout", choices=("window", "full"), default="window",
                    help="rendered vision: render only the window around the last detection "
                         "(the full frame when the marker is not in it), or every full frame")
-    r.add_argument("--duration", type=float, default=None, help="[s] simulated")
+    r.add_argument("--duration", type=_flag(_duration), default=None,
+                   help="[s] simulated, at most 3600 (the scenario's duration key)")
     r.add_argument("--out", default=None, help="folder for metrics.json, log.npz, log.csv")
     r.set_defaults(func=_run)
     e = sub.add_parser("experiment", help="the paper's experiments: figures, metrics, a report",
@@ -194,7 +237,7 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--out", default=None,
                    help="folder for the figures, metrics.json and each run's log "
                         "(default: experiments/CASE, or experiments for all)")
-    e.add_argument("--duration", type=float, default=None,
+    e.add_argument("--duration", type=_flag(_duration), default=None,
                    help="[s] simulated per run (default: the scenario's; contact: 15)")
     e.add_argument("--vision", choices=("render", "project"), default="render",
                    help="render: OpenCV on the rendered image (the default); project: the "
@@ -205,9 +248,9 @@ def build_parser() -> argparse.ArgumentParser:
                                      "gains, friction (assets/sweeps/)")
     w.add_argument("--out", required=True,
                    help="folder for results.csv, summary.md and the figures")
-    w.add_argument("--workers", type=int, default=2,
-                   help="parallel runs: processes, or a local Ray's CPUs (default 2; a Ray "
-                        "cluster at --address uses its own)")
+    w.add_argument("--workers", type=_flag(_range(1, WORKERS_MAX), integer=True), default=2,
+                   help=f"parallel runs: processes, or a local Ray's CPUs, 1 to {WORKERS_MAX} "
+                        "(default 2; a Ray cluster at --address uses its own)")
     w.add_argument("--engine", choices=("process", "ray"), default="process",
                    help="process: a local process pool; ray: Ray tasks (the [cluster] extra)")
     w.add_argument("--address", default=None,
@@ -221,7 +264,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--host", default="127.0.0.1",
                    help="address to listen on (default: loopback only; another prints a "
                         "warning: anyone who can reach it can steer the robot)")
-    s.add_argument("--port", type=int, default=8080)
+    s.add_argument("--port", type=_flag(_range(*PORT_RANGE), integer=True), default=8080,
+                   help="0 to 65535 (0: any free port; a busy one moves to the next)")
     s.add_argument("--records", default="records", metavar="DIR",
                    help="where the page's record button writes records (default: records)")
     s.set_defaults(func=_serve)
@@ -233,7 +277,8 @@ def build_parser() -> argparse.ArgumentParser:
     rp.add_argument("record", help="a record's folder")
     rp.add_argument("--host", default="127.0.0.1",
                     help="address to listen on (default: loopback only)")
-    rp.add_argument("--port", type=int, default=8080)
+    rp.add_argument("--port", type=_flag(_range(*PORT_RANGE), integer=True), default=8080,
+                    help="0 to 65535 (0: any free port)")
     rp.set_defaults(func=_replay)
     x = sub.add_parser("export", help="a record as CSV, or as a Rerun recording (.rrd)")
     x.add_argument("record", help="a record's folder")
@@ -242,7 +287,7 @@ def build_parser() -> argparse.ArgumentParser:
     x.add_argument("--rerun", default=None, metavar="FILE.rrd",
                    help="a Rerun recording (the [rerun] extra: pip install "
                         "'hvfc_viewer[rerun]')")
-    x.add_argument("--frame-stride", type=int, default=2,
+    x.add_argument("--frame-stride", type=_flag(_range(1, None), integer=True), default=2,
                    help="--rerun: an image every N camera frames (default 2)")
     x.set_defaults(func=_export)
     sc = sub.add_parser("scenarios", help="list the shipped scenarios")

@@ -1,7 +1,10 @@
-"""The `hvfc` command's names: shipped scenarios by name, the list of them, the version."""
+"""The `hvfc` command's names: shipped scenarios by name, the list of them, the version;
+its numeric flags validated like the scenario keys they match."""
 
 import subprocess
 import sys
+
+import pytest
 
 from hvfc_viewer.paths import SCENARIOS_DIR
 from hvfc_viewer.sim.scenario import resolve_scenario, shipped_scenarios
@@ -103,3 +106,49 @@ def test_serve_stops_cleanly_on_sigterm_and_leaves_no_temporary_folder(tmp_path)
             proc.kill()
             proc.wait()
     assert list(tmp_path.glob("hvfc_viewer-client-*")) == []
+
+
+# Bad values of every numeric flag: (subcommand and its arguments, flag, values). Each is
+# refused by argparse before any work: exit 2, a message naming the flag, no traceback.
+BAD_FLAGS = [
+    (["run", "default"], "--duration", ["0", "-1", "nan", "inf", "-inf", "1e9", "3600.5",
+                                        "1e400", "ten", ""]),
+    (["experiment", "case1"], "--duration", ["0", "-1", "nan", "inf", "1e9", "3601"]),
+    (["experiment", "contact"], "--duration", ["0", "-5", "nan"]),  # (0 ran 15 s)
+    (["sweep", "slopes", "--out", "o"], "--workers", ["0", "-1", "257", "100000", "1.5",
+                                                      "nan", "two"]),
+    (["serve"], "--port", ["-1", "65536", "70000", "8080.5", "nan", "1e9"]),
+    (["replay", "rec"], "--port", ["-1", "65536", "nan"]),
+    (["export", "rec", "--csv", "x.csv"], "--frame-stride", ["0", "-1", "1.5", "nan", "inf"]),
+]
+
+
+@pytest.mark.parametrize(("args", "flag", "value"),
+                         [(a, f, v) for a, f, values in BAD_FLAGS for v in values],
+                         ids=lambda x: x if isinstance(x, str) else None)
+def test_a_bad_numeric_flag_exits_2_naming_the_flag(args, flag, value, capsys):
+    from hvfc_viewer.cli import main
+
+    with pytest.raises(SystemExit) as exc:
+        main([*args, f"{flag}={value}"])
+    err = capsys.readouterr().err
+    assert exc.value.code == 2, err
+    assert f"argument {flag}: " in err and "Traceback" not in err, err
+
+
+def test_the_flags_admit_what_the_scenario_keys_admit():
+    """--duration: (0, 3600] s like the scenario's duration key (one rule, in
+    sim/scenario.py); the others their own ranges."""
+    from hvfc_viewer.cli import build_parser
+    from hvfc_viewer.sim.scenario import DURATION_MAX_S, ConfigError, scenario_from_dict
+
+    p = build_parser()
+    assert p.parse_args(["run", "default", "--duration", "3600"]).duration == DURATION_MAX_S
+    assert p.parse_args(["run", "default", "--duration", "1e-3"]).duration == 1e-3
+    assert scenario_from_dict({"duration": DURATION_MAX_S}).duration == DURATION_MAX_S
+    with pytest.raises(ConfigError, match="duration: must be <= 3600.0"):
+        scenario_from_dict({"duration": 3600.5})
+    assert p.parse_args(["sweep", "s", "--out", "o", "--workers", "256"]).workers == 256
+    assert p.parse_args(["serve", "--port", "0"]).port == 0
+    assert p.parse_args(["replay", "r", "--port", "65535"]).port == 65535
+    assert p.parse_args(["export", "r", "--frame-stride", "7"]).frame_stride == 7
