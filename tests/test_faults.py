@@ -18,7 +18,7 @@ pytestmark = pytest.mark.slow
 DEFAULT = tomllib.loads((SCENARIOS_DIR / "default.toml").read_text())
 
 
-def run_default(seconds, vision="project", **tables):
+def run_default(seconds, vision="project", readout="full", **tables):
     doc = {k: (dict(v) if isinstance(v, dict) else v) for k, v in DEFAULT.items()}
     doc["duration"] = seconds
     for k, v in tables.items():
@@ -26,7 +26,7 @@ def run_default(seconds, vision="project", **tables):
             doc.setdefault(k, {}).update(v)
         else:
             doc[k] = v
-    loop = Loop(scenario_from_dict(doc), vision=vision)
+    loop = Loop(scenario_from_dict(doc), vision=vision, readout=readout)
     try:
         for _ in range(int(round(seconds * 1000))):
             loop.tick()
@@ -42,12 +42,13 @@ def recovered(m):
     assert m["link_contact_fraction"] == 0.0, m  # only the tool touches
 
 
-@pytest.mark.parametrize("vision", ["project", "render"])
-def test_an_occluded_marker_fades_out_holds_and_resumes(vision):
+@pytest.mark.parametrize(("vision", "readout"), [("project", "full"), ("render", "full"),
+                                               ("render", "window")])
+def test_an_occluded_marker_fades_out_holds_and_resumes(vision, readout):
     """The marker hidden from 1.0 to 2.0 s, while the tip still moves to its target: the
     vision weight falls to 0, the tip holds its place across the image plane and its force,
     and servoing resumes once the marker is seen again."""
-    loop, a, m = run_default(8.0, vision, occlusion=[{"start": 1.0, "stop": 2.0}])
+    loop, a, m = run_default(8.0, vision, readout, occlusion=[{"start": 1.0, "stop": 2.0}])
     t = a["t"]
     assert 28 <= m["marker_lost_frames"] <= 31  # 30 frames at 30 fps
     hidden = (t > 1.2) & (t < 2.0)
@@ -60,6 +61,45 @@ def test_an_occluded_marker_fades_out_holds_and_resumes(vision):
     before = a["p_true"][(t > 0.2) & (t < 1.0)]
     assert np.linalg.norm(before[-1] - before[0]) > 4.0
     recovered(m)
+
+
+def test_the_page_hiding_the_marker_renders_no_full_frame():
+    """The page's occlusion toggle with the window readout: the occluder covers the marker
+    wholly, so each camera frame's search is the window's (it used to render the full
+    frame too, every frame: RTF 1.0-1.5 headless against 3-5). OpenCV still looks and
+    finds nothing; shown again, the marker is found at once."""
+    doc = {**DEFAULT, "duration": 3.0}
+    loop = Loop(scenario_from_dict(doc), vision="render", readout="window")
+    renders = {"full": 0, "window": 0}
+    full, window = loop.plant.render, loop.plant.render_window
+
+    def counted(kind, render):
+        def call(*args, **kw):
+            renders[kind] += 1
+            return render(*args, **kw)
+        return call
+
+    loop.plant.render = counted("full", full)
+    loop.plant.render_window = counted("window", window)
+    try:
+        for _ in range(1000):
+            loop.tick()
+        assert loop.snapshot().vision_weight == 1.0 and loop.marker_lost_frames == 0
+        seen = dict(renders)
+        loop.set_marker_hidden(True)
+        for _ in range(1000):
+            loop.tick()
+        assert renders["full"] == seen["full"]  # none while hidden
+        assert renders["window"] - seen["window"] == 30  # one a camera frame (30 fps)
+        assert loop.marker_lost_frames == 30 and loop.snapshot().vision_weight == 0.0
+        loop.set_marker_hidden(False)
+        for _ in range(100):
+            loop.tick()
+        snap = loop.snapshot()
+        assert snap.p_meas is not None and np.linalg.norm(snap.p_meas - snap.p_true) < 0.5
+        assert loop.marker_lost_frames == 30
+    finally:
+        loop.plant.close()
 
 
 def test_the_surface_moved_mid_run_no_runaway():

@@ -199,7 +199,11 @@ class Loop(Settings, Recording):
         """The marker in the rendered camera image. With the window readout, only the window
         around the last detection is rendered; the full frame only when the marker is not
         wholly inside it. Either way the search starts around the last detection.
-        `occluded_at`: the marker's true pixel, painted over first (a fault)."""
+        `occluded_at`: the marker's true pixel, painted over first (a fault: the page's
+        toggle or a scripted occlusion). The occluder covers the marker wholly, so an
+        occluded frame holds no marker outside the window either: the window's search is
+        the frame's, and no full frame is rendered to learn what is known (a full frame
+        each camera frame while occluded cost ~4x the window's, RTF 1.0-1.5 headless)."""
         W, H = self.camera.width, self.camera.height
         radius = self._marker_radius_px() if occluded_at is not None else 0.0
         near = self._p_last
@@ -213,6 +217,8 @@ class Loop(Settings, Recording):
                 det = detect_in_window(img, x0, y0, W, H)
                 if det is not None:
                     return det
+                if occluded_at is not None:
+                    return NOT_FOUND
                 near = None  # not in the window: search the whole frame
         img = self.plant.render()
         if occluded_at is not None:
