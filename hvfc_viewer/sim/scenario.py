@@ -223,7 +223,8 @@ def scenario_from_dict(doc: dict) -> Scenario:
         d = np.array(vector("force.direction", direction, 3))
         if np.linalg.norm(d) < 1e-9:
             raise ConfigError("force.direction: must not be the zero vector")
-        direction = tuple(d / np.linalg.norm(d))
+        d /= np.abs(d).max()  # (first: the norm of [1e200, 1e200, 0] overflows)
+        direction = tuple(float(x) for x in d / np.linalg.norm(d))
     force = ForceConfig(
         f_d=force_set_point("force.f_d", f.get("f_d", 8.0)),
         direction=direction,
