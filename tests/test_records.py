@@ -85,7 +85,7 @@ def test_a_bad_record_exits_2_naming_what_is_wrong(tmp_path):
     assert "not a record (missing log.npz, log.csv, events.json, frames.csv)" in r.stderr
     for name in ("log.npz", "log.csv", "events.json", "frames.csv"):
         (tmp_path / name).write_text("garbage\n")
-    with pytest.raises(ConfigError, match="log.npz is unreadable"):
+    with pytest.raises(ConfigError, match="log.npz: unreadable"):
         load_record(tmp_path)
     r = hvfc("export", str(tmp_path / "nope"))
     assert r.returncode == 2 and "give --csv FILE, --rerun FILE.rrd or both" in r.stderr

@@ -13,9 +13,6 @@ robot touching the world (`link_contact`), and the surface's displacement
 
 from __future__ import annotations
 
-import json
-import pathlib
-
 import numpy as np
 
 LOG_FIELDS = {  # name -> width per step
@@ -38,6 +35,15 @@ LOG_COLUMNS = _columns()  # name -> its columns in a log row
 ROW_WIDTH = sum(LOG_FIELDS.values())
 
 
+def csv_header() -> list[str]:
+    """log.csv's column names: a field of width 1 by its name, else name_0, name_1, ..."""
+    names = []
+    for k, c in LOG_COLUMNS.items():
+        w = c.stop - c.start
+        names += [k] if w == 1 else [f"{k}_{j}" for j in range(w)]
+    return names
+
+
 def column(name: str) -> slice | int:
     """A field's columns in a row: an index for a field of width 1, else a slice."""
     c = LOG_COLUMNS[name]
@@ -45,8 +51,8 @@ def column(name: str) -> slice | int:
 
 
 class Log:
-    """One preallocated 2D buffer, a row per step (columns: LOG_COLUMNS); `save` writes
-    log.npz and log.csv."""
+    """One preallocated 2D buffer, a row per step (columns: LOG_COLUMNS); sim/record.py
+    writes it."""
 
     def __init__(self, capacity: int) -> None:
         self.n = 0
@@ -62,17 +68,15 @@ class Log:
 
     def arrays(self) -> dict[str, np.ndarray]:
         """Each field's logged steps: (n,) for width 1, else (n, width) (views)."""
-        return {k: (self.rows[: self.n, c.start] if c.stop - c.start == 1
-                    else self.rows[: self.n, c]) for k, c in LOG_COLUMNS.items()}
+        return split_rows(self.rows[: self.n])
 
-    def save(self, out_dir, meta: dict) -> None:
-        out = pathlib.Path(out_dir)
-        out.mkdir(parents=True, exist_ok=True)
-        arrays = self.arrays()
-        np.savez_compressed(out / "log.npz", meta=np.array(json.dumps(meta)), **arrays)
-        header = []
-        for k, c in LOG_COLUMNS.items():
-            w = c.stop - c.start
-            header += [k] if w == 1 else [f"{k}_{j}" for j in range(w)]
-        np.savetxt(out / "log.csv", self.rows[: self.n], delimiter=",",
-                   header=",".join(header), comments="", fmt="%.9g")
+    def rows_since(self, start: int) -> np.ndarray:
+        """A copy of the rows logged from row `start` on (what a streaming writer has not
+        had yet)."""
+        return self.rows[start: self.n].copy()
+
+
+def split_rows(rows: np.ndarray) -> dict[str, np.ndarray]:
+    """Each field's columns of `rows` (n, ROW_WIDTH), as `Log.arrays` gives them."""
+    return {k: (rows[:, c.start] if c.stop - c.start == 1 else rows[:, c])
+            for k, c in LOG_COLUMNS.items()}

@@ -40,7 +40,7 @@ import numpy as np
 from ..rig.meshes import load_visual_meshes
 from ..rig.scene import ConfigError
 from ..rig.world import FINGERS, VISUAL_LINKS
-from ..sim.log import LOG_COLUMNS, LOG_FIELDS
+from ..sim.log import LOG_COLUMNS, LOG_FIELDS, csv_header
 from ..sim.record import Record
 from .playback import Playback
 
@@ -52,15 +52,6 @@ PATH_FRAMES = 90  # camera frames of the tip's pixel path drawn with each image
 RERUN_PIXEL = 0.5  # [px] Rerun's pixel coordinates minus ours
 JPEG_QUALITY = 85
 APPLICATION_ID = "hvfc_viewer"
-
-
-def csv_header() -> list[str]:
-    """log.csv's column names: a field of width 1 by its name, else name_0, name_1, ..."""
-    names = []
-    for k, c in LOG_COLUMNS.items():
-        w = c.stop - c.start
-        names += [k] if w == 1 else [f"{k}_{j}" for j in range(w)]
-    return names
 
 
 def export_csv(record: Record, path: str | pathlib.Path) -> pathlib.Path:

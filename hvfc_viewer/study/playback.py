@@ -113,10 +113,11 @@ class Playback:
         return (self.ticks - 1) * self.dt
 
     def tick_at(self, time_s: float) -> int:
-        """The tick at record time `time_s` [s] (rounded, clamped to the record)."""
+        """The tick at record time `time_s` [s] (clamped to the record, then rounded)."""
         if not math.isfinite(time_s):
             raise ValueError(f"time: must be finite, got {time_s!r}")
-        return min(max(int(round(time_s / self.dt)), 0), self.ticks - 1)
+        time_s = min(max(float(time_s), 0.0), self.duration)
+        return min(int(round(time_s / self.dt)), self.ticks - 1)
 
     def time_of(self, tick: int) -> float:
         """[s] record time of `tick`."""
