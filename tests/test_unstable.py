@@ -86,12 +86,18 @@ def test_a_billion_newton_push_is_a_safe_stop_not_a_reset():
         loop.plant.close()
 
 
-def test_the_headless_run_reports_it_diverged_and_the_command_exits_1(monkeypatch, capsys):
+def test_the_headless_run_reports_it_diverged_and_the_command_exits_1(monkeypatch, capsys,
+                                                                    tmp_path):
     from hvfc_viewer import cli
+    from hvfc_viewer.sim.record import load_record
 
-    m = run(billion_newton_push(0.4), vision="project")
+    m = run(billion_newton_push(0.4), vision="project", out=tmp_path / "run")
     assert m["diverged"] is True and m["safety_reason"] == "simulation unstable"
     assert m["steps"] == 400
+    record = load_record(tmp_path / "run")  # its record is a record like any other
+    assert record.metrics["simulation_unstable"] == m["simulation_unstable"]
+    assert [e["reason"] for e in record.events if e["kind"] == "safe_stop"][-1] == \
+        "simulation unstable"
     monkeypatch.setattr("hvfc_viewer.sim.scenario.load_scenario",
                         lambda _name: billion_newton_push(0.4))
     assert cli.main(["run", "default", "--vision", "project"]) == 1
