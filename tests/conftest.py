@@ -34,16 +34,81 @@ def press(plant: Plant, robot: PandaModel, force: float, seconds: float,
         plant.step(tau)
 
 
+# The machine's slowness: how much longer than on a quiet machine a fixed piece of work
+# takes now (other work shares the 2 cores). Every timeout of the tests is in seconds of a
+# quiet machine and is multiplied by it (`scaled`, `wait_until`); no test asserts a speed.
+SLOWNESS_ENV = "HVFC_TEST_SLOWNESS"  # set it to a number to force the factor
+# [s] WORKLOAD's CPU time on this machine (2 cores): 0.064-0.12 s measured with others
+# at work, 0.10 alone (thread_time); the wall time it takes now, over this, is the factor.
+WORKLOAD_QUIET_S = 0.08
+SLOWNESS_MAX = 10.0  # a machine slower than this is broken, not busy: timeouts stop growing
+_slowness: list[float] = []  # the largest factor measured this session
+
+
+def _workload() -> int:
+    """A fixed piece of single-threaded work: a Python loop and numpy sorts."""
+    total = 0
+    for i in range(400_000):
+        total += i * i % 7
+    x = np.random.default_rng(0).random(200_000)
+    for _ in range(10):
+        np.sort(x)
+    return total
+
+
+def measure_slowness() -> float:
+    """Wall time of the workload now (the median of 3 runs) over its quiet time, in
+    [1, SLOWNESS_MAX]; also kept as the session's factor when larger than it."""
+    forced = os.environ.get(SLOWNESS_ENV)
+    if forced:
+        try:
+            factor = float(forced)
+        except ValueError:
+            raise ValueError(f"{SLOWNESS_ENV}: expected a number, got {forced!r}") from None
+    else:
+        walls = []
+        for _ in range(3):
+            t0 = time.perf_counter()
+            _workload()
+            walls.append(time.perf_counter() - t0)
+        factor = sorted(walls)[1] / WORKLOAD_QUIET_S
+    factor = min(max(factor, 1.0), SLOWNESS_MAX)
+    _slowness[:] = [max(_slowness + [factor])]
+    return factor
+
+
+def slowness() -> float:
+    """The session's slowness factor (>= 1), measured at its first use."""
+    return _slowness[0] if _slowness else measure_slowness()
+
+
+def scaled(seconds: float) -> float:
+    """`seconds` on a quiet machine, as seconds on this one now."""
+    return seconds * slowness()
+
+
+def pytest_report_header(config):
+    return f"machine slowness: x{slowness():.2f} (every test timeout is multiplied by it)"
+
+
 def wait_until(predicate, timeout=10.0, what="condition"):
     """Poll `predicate` until it returns something true, and return that; TimeoutError
-    naming `what` after `timeout` s."""
-    t0 = time.time()
-    while time.time() - t0 < timeout:
+    naming `what` after `timeout` s of a quiet machine (`scaled`). When that runs out the
+    machine's slowness is measured again, and the wait goes on if it has grown."""
+    t0 = time.monotonic()
+    deadline = t0 + scaled(timeout)
+    while True:
         value = predicate()
         if value:
             return value
+        if time.monotonic() > deadline:
+            measure_slowness()  # (the session's factor: the largest measured)
+            deadline = t0 + scaled(timeout)
+            if time.monotonic() > deadline:
+                raise TimeoutError(f"timed out after {time.monotonic() - t0:.1f} s waiting "
+                                   f"for {what} ({timeout} s on a quiet machine, "
+                                   f"slowness x{slowness():.2f})")
         time.sleep(0.02)
-    raise TimeoutError(f"timed out after {timeout} s waiting for {what}")
 
 
 IN_CI = os.environ.get("CI", "").lower() == "true"

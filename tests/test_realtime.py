@@ -1,14 +1,23 @@
-"""The real-time runner: pacing, falling behind honestly, commands from other threads."""
+"""The real-time runner: pacing, falling behind honestly, commands from other threads.
+
+The pacing is tested on a clock of the test's own (`SteppedClock`, put in place of the
+runner module's `time`): wall-clock time passes only when the test says so, and a tick
+costs what the test says, so the figures are exact whatever else the machine runs."""
 
 import re
+import threading
 import time
 
 import numpy as np
 import pytest
+from conftest import scaled, wait_until
 
-from hvfc_viewer.app.realtime import RealtimeRunner
+from hvfc_viewer.app import realtime
+from hvfc_viewer.app.realtime import MAX_LAG, RealtimeRunner
 from hvfc_viewer.sim.loop import Loop
 from hvfc_viewer.sim.scenario import scenario_from_dict
+
+TICK = 0.001  # [s] the loop's simulated time step
 
 
 @pytest.fixture()
@@ -16,47 +25,125 @@ def loop():
     return Loop(scenario_from_dict({"duration": 60.0}), vision="project", log=False)
 
 
-def slowed(tick):
-    """`tick` made to take 2 ms of wall clock per 1 ms of simulated time."""
-    def slow_tick():
-        t = time.perf_counter()
-        tick()
-        while time.perf_counter() - t < 0.002:
-            pass
-    return slow_tick
+class SteppedClock:
+    """The runner's `time` (perf_counter, sleep), on which wall-clock time passes only as
+    far as the test allows (`advance`). The runner's thread spends it: a sleep, a tick's
+    `tick_cost`, EPSILON a reading (its own work); it waits where it would pass beyond."""
+
+    EPSILON = 1e-6  # [s] a reading of the clock
+
+    def __init__(self) -> None:
+        self.now = 0.0  # [s] the runner's wall-clock time
+        self.allowed = 0.0  # [s] it may run up to here
+        self.tick_cost = 0.0  # [s] of wall-clock time a tick takes
+        self.waiting = False  # the runner's thread waits for time to be allowed ...
+        self.needs = 0.0  # [s] ... up to here
+        self._cond = threading.Condition()
+
+    def _spend(self, seconds: float) -> None:
+        with self._cond:
+            while self.now + seconds > self.allowed:
+                self.waiting, self.needs = True, self.now + seconds
+                self._cond.notify_all()
+                self._cond.wait()
+            self.waiting = False
+            self.now += seconds
+
+    def perf_counter(self) -> float:
+        self._spend(self.EPSILON)
+        return self.now
+
+    def sleep(self, seconds: float) -> None:
+        self._spend(max(seconds, 0.0))
+
+    def costly(self, tick):
+        """`tick` taking `tick_cost` of this clock's time."""
+        def timed_tick():
+            tick()
+            self._spend(self.tick_cost)
+        return timed_tick
+
+    def advance(self, seconds: float) -> None:
+        """Let `seconds` of wall-clock time pass, and return once the runner has spent
+        them (it waits for more)."""
+        with self._cond:
+            self.allowed += seconds
+            self._cond.notify_all()
+            if not self._cond.wait_for(lambda: self.waiting and self.needs > self.allowed,
+                                       timeout=scaled(60.0)):
+                raise TimeoutError(f"the runner did not spend {seconds} s of its clock "
+                                   f"(at {self.now:.4f} s of {self.allowed:.4f})")
+
+    def release(self) -> None:
+        """Time runs freely again (the runner can see its stop)."""
+        with self._cond:
+            self.allowed = float("inf")
+            self._cond.notify_all()
 
 
-def test_runs_at_real_time(loop):
+@pytest.fixture()
+def clock(monkeypatch, loop):
+    c = SteppedClock()
+    monkeypatch.setattr(realtime, "time", c)
+    loop.tick = c.costly(loop.tick)
+    yield c
+    c.release()
+
+
+def test_runs_at_real_time(loop, clock):
+    """Simulated time follows the clock, a tick for each millisecond of it."""
     r = RealtimeRunner(loop)
     r.start()
     try:
-        time.sleep(0.3)
-        t0, w0 = r.latest().snapshot.t, time.perf_counter()
-        time.sleep(1.5)
-        rate = (r.latest().snapshot.t - t0) / (time.perf_counter() - w0)
-        assert rate == pytest.approx(1.0, abs=0.1)
-        assert not r.latest().behind
+        clock.advance(0.3)
+        t0, w0 = loop.plant.time, clock.now
+        clock.advance(1.5)
+        rate = (loop.plant.time - t0) / (clock.now - w0)
+        assert rate == pytest.approx(1.0, abs=0.002)
+        pub = r.latest()
+        assert pub.rtf == pytest.approx(1.0, abs=0.002)
+        assert not pub.behind
+    finally:
+        clock.release()
+        r.stop()
+
+
+def test_on_the_wall_clock_it_runs_and_is_never_ahead_of_it(loop):
+    """The runner on the real clock: time advances, and never faster than the wall clock
+    (a deficit is caught up only while it is less than MAX_LAG)."""
+    r = RealtimeRunner(loop)
+    r.start()
+    try:
+        wait_until(lambda: loop.plant.time > 0.1, what="the loop to run")
+        t0, w0 = loop.plant.time, time.perf_counter()
+        time.sleep(1.0)
+        ran, wall = loop.plant.time - t0, time.perf_counter() - w0
+        assert 0.0 < ran <= wall + MAX_LAG + 2 * TICK, (ran, wall)
     finally:
         r.stop()
 
 
-def test_a_machine_too_slow_runs_slower_than_real_time_and_says_so(loop):
-    tick, slow_tick = loop.tick, slowed(loop.tick)
-
-    loop.tick = slow_tick
+def test_a_machine_too_slow_runs_slower_than_real_time_and_says_so(loop, clock):
+    """Ticks that take 2 ms of wall clock each: half real time, said; back at full speed
+    it does not catch up the second it lost: the deficit is dropped, not banked."""
     r = RealtimeRunner(loop)
     r.start()
     try:
-        time.sleep(2.0)
+        clock.tick_cost = 2 * TICK
+        clock.advance(2.0)
         pub = r.latest()
         assert pub.behind
-        assert 0.3 < pub.rtf < 0.6
-        # it does not try to catch up later: the deficit is dropped, not banked
-        loop.tick = tick
-        time.sleep(1.5)
-        assert 0.9 < r.latest().rtf < 1.1
+        assert pub.rtf == pytest.approx(0.5, abs=0.01)
+        clock.tick_cost = 0.0
+        t0, w0 = loop.plant.time, clock.now
+        clock.advance(1.5)
+        ran, wall = loop.plant.time - t0, clock.now - w0
+        # (the lag of the moment, under MAX_LAG, is made up; the second lost is not)
+        assert wall - TICK <= ran <= wall + MAX_LAG + TICK, (ran, wall)
+        assert r.latest().rtf == pytest.approx(1.0, abs=0.002)
         assert not r.latest().behind
     finally:
+        clock.release()
         r.stop()
 
 
@@ -67,7 +154,7 @@ def test_commands_from_other_threads_apply_and_bad_ones_are_recorded(loop):
         r.submit(lambda lp: setattr(lp, "f_d", 5.0))
         r.grab("panda_link9", np.zeros(3))  # not a link: refused, the loop runs on
         t0 = time.time()
-        while (loop.f_d != 5.0 or not r.errors) and time.time() - t0 < 5:
+        while (loop.f_d != 5.0 or not r.errors) and time.time() - t0 < scaled(5.0):
             time.sleep(0.01)
         assert loop.f_d == 5.0
         assert "unknown link 'panda_link9'" in r.errors[-1]
@@ -77,19 +164,19 @@ def test_commands_from_other_threads_apply_and_bad_ones_are_recorded(loop):
                           (0.1, "must be >= 0.5, got 0.1")):
             r.submit(lambda lp, bad=bad: setattr(lp, "f_d", bad))
             t0 = time.time()
-            while f"f_d: {says}" not in r.errors[-1] and time.time() - t0 < 5:
+            while f"f_d: {says}" not in r.errors[-1] and time.time() - t0 < scaled(5.0):
                 time.sleep(0.01)
             assert r.errors[-1] == f"ConfigError: f_d: {says} (admissible: 0.5 to 30 N)"
         assert loop.f_d == 5.0 and loop.force_bound == 15.0
         r.submit(lambda lp: setattr(lp, "law_name", "lqr"))
         t0 = time.time()
-        while "law: expected one of" not in r.errors[-1] and time.time() - t0 < 5:
+        while "law: expected one of" not in r.errors[-1] and time.time() - t0 < scaled(5.0):
             time.sleep(0.01)
         assert "law: expected one of ('hvfc', 'pvfc', 'extended'), got 'lqr'" in r.errors[-1]
         assert loop.law_name == "hvfc"
         t = r.latest().snapshot.t
-        time.sleep(0.2)
-        assert r.latest().snapshot.t > t and r.alive
+        wait_until(lambda: r.latest().snapshot.t > t, 1.0, "the loop to run on")
+        assert r.alive
     finally:
         r.stop()
     assert not r.alive
@@ -108,7 +195,7 @@ def test_display_frames_come_when_asked_with_a_recent_depth_image(loop):
             r.want_frame(depth)
             t0 = time.monotonic()
             while (p := r.latest()) is None or p.image_seq == seq:
-                assert time.monotonic() - t0 < 5.0, "no frame"
+                assert time.monotonic() - t0 < scaled(5.0), "no frame"
                 time.sleep(0.002)
             return p
 
@@ -117,12 +204,26 @@ def test_display_frames_come_when_asked_with_a_recent_depth_image(loop):
         assert first.depth.shape == (480 // DEPTH_SCALE, 640 // DEPTH_SCALE)
         assert first.depth_time == first.image_time  # rendered with it
         # (the publication read may be a later one than the frame's: times are the frame's)
+        # frames come at the publication rate (30 a second): one within DEPTH_MAX_AGE
+        # of the depth image, unless this thread was kept waiting (a busy machine)
         two = [frame(True), frame(True)]
-        near = [p for p in two if p.image_time - first.depth_time < DEPTH_MAX_AGE]
-        assert near  # frames come at the publication rate (30 a second)
-        for p in near:  # within DEPTH_MAX_AGE: reused
-            assert p.depth is first.depth and p.depth_time == first.depth_time
-            assert p.image_time > first.image_time  # a new frame all the same
+        for _ in range(20):
+            if two[0].image_time - first.depth_time < DEPTH_MAX_AGE:
+                break
+            first = frame(True)
+            two = [frame(True), frame(True)]
+        reused, before = 0, first
+        for p in two:
+            assert p.image_time > before.image_time  # a new frame all the same
+            if p.depth_time == before.depth_time:  # within DEPTH_MAX_AGE: reused
+                assert p.depth is before.depth
+                assert p.image_time - before.depth_time < DEPTH_MAX_AGE
+                reused += 1
+            else:  # rendered again with its frame
+                assert p.depth_time == p.image_time
+                assert p.image_time - before.depth_time >= DEPTH_MAX_AGE
+            before = p
+        assert reused >= 1
         def past(t):  # simulated time, whatever the loop's pace
             while r.latest().snapshot.t < t:
                 time.sleep(0.005)
@@ -138,36 +239,37 @@ def test_display_frames_come_when_asked_with_a_recent_depth_image(loop):
         r.stop()
 
 
-def test_a_loop_behind_real_time_renders_fewer_display_frames(loop):
+def test_a_loop_behind_real_time_renders_fewer_display_frames(loop, clock):
     """The loop comes first: while it is more than FRAME_MAX_LAG behind wall-clock time a
     wanted display frame waits. At half real time the lag climbs to MAX_LAG (100 ms), is
     dropped, and climbs again: frames only in the first 30 ms of each climb (~1 in 6 of
-    the requests, where every request is served when it keeps up)."""
-    tick, slow_tick = loop.tick, slowed(loop.tick)
-
+    the requests on a real clock; on this one, its 2 ms ticks exact, the publications fall
+    later in the climb: none), where every request is served when it keeps up."""
     r = RealtimeRunner(loop)
     r.start()
+
+    def frames_for_20_requests() -> int:  # a page asking, again and again, for 1 s
+        seq = r.latest().image_seq
+        for _ in range(20):
+            r.want_frame()
+            clock.advance(0.05)
+        return r.latest().image_seq - seq
+
     try:
-        time.sleep(0.5)
-        loop.tick = slow_tick
-        time.sleep(0.5)
-        seq = r.latest().image_seq
-        for _ in range(20):  # a page asking, again and again, for 1 s
-            r.want_frame()
-            time.sleep(0.05)
+        clock.advance(0.5)
+        clock.tick_cost = 2 * TICK
+        clock.advance(0.5)
+        behind = frames_for_20_requests()
         assert r.latest().behind
-        behind = r.latest().image_seq - seq
-        assert behind <= 8, behind  # of 20 asked
-        loop.tick = tick
-        time.sleep(1.5)
-        seq = r.latest().image_seq
-        for _ in range(20):  # the same requests, the loop in real time
-            r.want_frame()
-            time.sleep(0.05)
-        kept = r.latest().image_seq - seq
+        clock.tick_cost = 0.0
+        clock.advance(1.5)
+        kept = frames_for_20_requests()
+        assert not r.latest().behind
         print(f"frames for 20 requests: {behind} behind real time, {kept} in it")
-        assert kept >= 15, (behind, kept)
+        assert behind <= 8, (behind, kept)
+        assert kept == 20, (behind, kept)
     finally:
+        clock.release()
         r.stop()
 
 
@@ -187,7 +289,7 @@ def test_a_display_frame_comes_at_the_largest_resolution_asked_for(loop):
                 r.want_frame(False, s)
             t0 = time.monotonic()
             while (p := r.latest()) is None or p.image_seq == seq:
-                assert time.monotonic() - t0 < 5.0, "no frame"
+                assert time.monotonic() - t0 < scaled(5.0), "no frame"
                 time.sleep(0.002)
             return p
 
@@ -228,7 +330,7 @@ def test_a_gizmo_dragged_far_away_pulls_at_most_the_maximum_and_says_so(loop):
         def published(until):
             t0 = time.monotonic()
             while not until(p := r.latest()):
-                assert time.monotonic() - t0 < 5.0, "not published"
+                assert time.monotonic() - t0 < scaled(5.0), "not published"
                 time.sleep(0.005)
             return p
 
@@ -244,7 +346,7 @@ def test_a_gizmo_dragged_far_away_pulls_at_most_the_maximum_and_says_so(loop):
         r.grab("panda_link5", np.array([np.nan, 0.0, 0.0]))
         t0 = time.monotonic()
         while "gizmo position" not in (r.errors[-1] if r.errors else ""):
-            assert time.monotonic() - t0 < 5.0
+            assert time.monotonic() - t0 < scaled(5.0)
             time.sleep(0.01)
         assert r.errors[-1] == ("ValueError: gizmo position: expected 3 finite numbers [m], "
                                 "got [nan, 0.0, 0.0]")
