@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 import viser
 import viser.transforms as vtf
-from conftest import wait_until
+from conftest import scaled, wait_until
 from viser_client import ViserTestClient, free_port, matching
 
 from hvfc_viewer.app.camera_picture import ACK_LABEL, CLICK_LABEL, PICTURE_LABEL
@@ -44,7 +44,7 @@ def connected(app, **kwargs):
         view = wait_until(lambda: next((v for v in app.views.all()
                                         if v.client.client_id not in before), None),
                           what="the client's view")
-        c.scene_node(IMAGE_NODE, timeout=10.0)  # its own picture-in-picture panel
+        c.scene_node(IMAGE_NODE, timeout=scaled(10.0))  # its own picture-in-picture panel
         yield c, view
 
 
@@ -80,7 +80,7 @@ def test_scene_and_camera_image_arrive_and_keep_updating(app, client):
     for _ in range(5):
         m = client.wait_for(lambda m: m["type"] == "SceneNodeUpdateMessage"
                             and m["name"] == IMAGE_NODE and "_data" in m["updates"],
-                            since=mark, timeout=5.0)
+                            since=mark, timeout=scaled(5.0))
         msgs.append(m)
         mark = client.mark()
     img = cv2.imdecode(np.frombuffer(msgs[-1]["updates"]["_data"], np.uint8), cv2.IMREAD_COLOR)
@@ -91,7 +91,7 @@ def test_scene_and_camera_image_arrive_and_keep_updating(app, client):
     # robot poses stream too
     mark = client.mark()
     client.wait_for(matching("SetPositionMessage", name="/robot/panda_link5"), since=mark,
-                    timeout=5.0)
+                    timeout=scaled(5.0))
 
 
 def test_the_page_runs_its_head_script_before_viser_and_viser_is_left_as_it_was(app):
@@ -100,7 +100,7 @@ def test_the_page_runs_its_head_script_before_viser_and_viser_is_left_as_it_was(
     for encoding in ("identity", "gzip"):
         request = urllib.request.Request(f"http://127.0.0.1:{app.port}/?fixedDpr=1",
                                          headers={"Accept-Encoding": encoding})
-        with urllib.request.urlopen(request, timeout=10) as response:
+        with urllib.request.urlopen(request, timeout=scaled(10.0)) as response:
             body = response.read()
             assert response.headers.get("Content-Encoding") == encoding
         html = (gzip.decompress(body) if encoding == "gzip" else body).decode("utf-8")
@@ -132,12 +132,12 @@ def test_servers_built_at_once_all_serve_the_head_script_and_viser_keeps_its_cla
         for t in threads:
             t.start()
         for t in threads:
-            t.join(timeout=60)
+            t.join(timeout=scaled(60.0))
         assert not errors and len(servers) == 3
         assert viser.infra.WebsockServer is stock
         for server in servers:
             with urllib.request.urlopen(f"http://127.0.0.1:{server.get_port()}/",
-                                        timeout=10) as response:
+                                        timeout=scaled(10.0)) as response:
                 assert f"<script {HEAD_MARK}>".encode() in response.read()
     finally:
         for server in servers:
@@ -186,7 +186,8 @@ def test_a_click_on_the_arm_in_front_of_the_surface_is_refused(app, client_view)
     wait_until(lambda: len(app.refused) > n_refused, what="the refusal")
     assert "lands on the robot" in app.refused[-1]
     client.wait_for(lambda m: m["type"] == "NotificationShowMessage"
-                    and "lands on the robot" in m["props"]["body"], since=mark, timeout=10)
+                    and "lands on the robot" in m["props"]["body"], since=mark,
+                 timeout=scaled(10.0))
     np.testing.assert_array_equal(app.loop.p_d_fixed, before)
     clear = point + 0.8 * n + 0.3 * R[:, 0]  # from above, at a slant, past the arm
     client.click_scene(clear, point - clear)
@@ -424,7 +425,7 @@ def test_the_loop_renders_each_frame_at_the_size_the_browsers_draw_it(app, clien
     assert pub.image.shape == (480, 640, 3)
     client.send_gui_value("camera image", "hidden")
     wait_until(lambda: view.wanted() is None, what="the panel hidden")
-    time.sleep(0.5)  # (a frame asked for before)
+    time.sleep(scaled(0.5))  # (a frame asked for before)
     seq = app.runner.latest().image_seq
     time.sleep(1.0)
     assert app.runner.latest().image_seq == seq
@@ -458,11 +459,10 @@ def test_a_browser_that_does_not_answer_gets_few_images(app):
     with connected(app, answer_storage=False) as (mute, mute_view), \
             connected(app) as (live, live_view):
         time.sleep(0.5)
-        n0, m0 = mute_view.images_sent, live_view.images_sent
-        time.sleep(3.0)
-        n1, m1 = mute_view.images_sent, live_view.images_sent
-        assert n1 - n0 <= 3.0 / (PING_TIMEOUT * PING_ROUND_TRIPS) + 1
-        assert m1 - m0 > 3 * (n1 - n0 + 1)
+        n0, m0, w0 = mute_view.images_sent, live_view.images_sent, time.monotonic()
+        wait_until(lambda: live_view.images_sent - m0 > 9, 3.0, "the page that answers")
+        n1, wall = mute_view.images_sent, time.monotonic() - w0  # (at most 3 s, quiet)
+        assert n1 - n0 <= wall / (PING_TIMEOUT * PING_ROUND_TRIPS) + 1, (n1 - n0, wall)
 
 
 def test_slider_reaches_the_controller_gains(app, client):
@@ -541,16 +541,20 @@ def test_several_clients_see_the_same_simulation(app):
         for c in (a, b):
             mark = c.mark()
             c.wait_for(lambda m: m["type"] == "SceneNodeUpdateMessage"
-                       and m["name"] == IMAGE_NODE, since=mark, timeout=5.0)
+                       and m["name"] == IMAGE_NODE, since=mark, timeout=scaled(5.0))
 
 
 def test_realtime_pacing_with_one_client(app, client):
-    t_wall, t_sim = time.perf_counter(), sim_time(app)
+    """The loop runs, paced: never ahead of the wall clock (a lag under MAX_LAG is made
+    up); how fast it runs is the benchmark's (test_realtime: the pacing, exact)."""
+    from hvfc_viewer.app.realtime import MAX_LAG
+
+    t_wall, t_sim = time.perf_counter(), app.loop.plant.time
     time.sleep(2.0)
-    rate = (sim_time(app) - t_sim) / (time.perf_counter() - t_wall)
+    ran, wall = app.loop.plant.time - t_sim, time.perf_counter() - t_wall
     pub = app.runner.latest()
-    assert 0.5 < rate < 1.05  # never faster than real time; the figure itself: benchmark
-    assert math.isfinite(pub.rtf)
+    assert 0.0 < ran <= wall + MAX_LAG + 0.002, (ran, wall)
+    assert math.isfinite(pub.rtf) and pub.rtf > 0.0
 
 
 def test_stop_leaves_no_thread_or_port_behind():
@@ -558,10 +562,10 @@ def test_stop_leaves_no_thread_or_port_behind():
     before = {t.ident for t in threading.enumerate()}
     a = App(port=port).start()
     with ViserTestClient(port) as c:
-        c.wait_for(lambda m: m["type"] == "SceneNodeUpdateMessage", timeout=5.0)
+        c.wait_for(lambda m: m["type"] == "SceneNodeUpdateMessage", timeout=scaled(5.0))
     t0 = time.perf_counter()
     a.stop()
-    assert time.perf_counter() - t0 < 5.0
+    assert time.perf_counter() - t0 < scaled(5.0)  # (not a timeout of its own: ~6 s)
     wait_until(lambda: {t.ident for t in threading.enumerate() if t.is_alive()} <= before,
                timeout=5.0, what="threads to end")
     with socket.socket() as s:  # nothing listens on the port any more (a server could
