@@ -364,11 +364,12 @@ def test_the_force_never_passes_the_bound_with_the_sliders_at_their_ends():
 
 @pytest.mark.slow
 def test_a_safe_stop_holds_the_arm_is_counted_and_reset_clears_it():
-    """A push that drives the arm at its tip speed limit for longer than trip_ms trips a
-    safe stop: the arm comes to rest under gravity compensation and damping, the metrics
-    count it, and reset clears it (the loop runs on)."""
+    """A push that drives the arm past a speed limit for longer than trip_ms (the largest
+    a scenario admits, DISTURBANCE_MAX_N = 100 N, on link 4) trips a safe stop: the arm
+    comes to rest under gravity compensation and damping, the metrics count it, and reset
+    clears it (the loop runs on)."""
     sc = scenario_from_dict({"duration": 6.0, "disturbance": [
-        {"link": 4, "force": [0.0, 120.0, 0.0], "start": 3.0, "stop": 3.6}]})
+        {"link": 4, "force": [0.0, -100.0, 0.0], "start": 3.0, "stop": 3.6}]})
     loop = Loop(sc, vision="project")
     try:
         for _ in range(5500):
