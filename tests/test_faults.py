@@ -66,8 +66,8 @@ def test_an_occluded_marker_fades_out_holds_and_resumes(vision, readout):
 def test_the_page_hiding_the_marker_renders_no_full_frame():
     """The page's occlusion toggle with the window readout: the occluder covers the marker
     wholly, so each camera frame's search is the window's (it used to render the full
-    frame too, every frame: RTF 1.0-1.5 headless against 3-5). OpenCV still looks and
-    finds nothing; shown again, the marker is found at once."""
+    frame too, every frame: a tick ~3.5x a visible one's). OpenCV still looks and finds
+    nothing; shown again, the marker is found at once."""
     doc = {**DEFAULT, "duration": 3.0}
     loop = Loop(scenario_from_dict(doc), vision="render", readout="window")
     renders = {"full": 0, "window": 0}

@@ -202,8 +202,8 @@ class Loop(Settings, Recording):
         `occluded_at`: the marker's true pixel, painted over first (a fault: the page's
         toggle or a scripted occlusion). The occluder covers the marker wholly, so an
         occluded frame holds no marker outside the window either: the window's search is
-        the frame's, and no full frame is rendered to learn what is known (a full frame
-        each camera frame while occluded cost ~4x the window's, RTF 1.0-1.5 headless)."""
+        the frame's, and no full frame is rendered to learn what is known (one each camera
+        frame made an occluded tick ~3.5x a visible one: the page's RTF 0.5-0.7)."""
         W, H = self.camera.width, self.camera.height
         radius = self._marker_radius_px() if occluded_at is not None else 0.0
         near = self._p_last
