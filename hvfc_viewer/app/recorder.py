@@ -4,9 +4,13 @@
 The server names the folder, `ROOT/<UTC start time>-<scenario name>` (ROOT: `records` in
 the working folder unless the page is given another); the page never chooses a path. The
 loop thread starts and stops the log (`Loop.start_recording` / `stop_recording`, through
-the runner's command queue); the files, and the record's metrics, are written by a thread
-of their own, so the 1 kHz loop never waits for a disk. When the record is written, the
-browser that stopped it (every browser, if none did) is told where it is.
+the runner's command queue) and, every STREAM_PERIOD_S, hands the writer thread a copy of
+what it logged since (`Loop.drain_recording`); the writer appends it to the folder's
+stream/ (a crash loses at most that long of the record, which then loads as a partial one)
+and at the stop writes the record's files and metrics, so the 1 kHz loop never waits for
+a disk. When the record is written, the browser that stopped it (every browser, if none
+did) is told where it is; a recording stopped before its first tick writes nothing, and
+says so.
 
 Wiring (the page owns one): `Recorder(server, runner, scenario_name, root)`; call
 `close()` before the runner stops (a recording still running is saved).
@@ -16,7 +20,9 @@ from __future__ import annotations
 
 import datetime as _dt
 import pathlib
+import queue
 import re
+import shutil
 import threading
 import time
 import types
@@ -25,7 +31,7 @@ import numpy as np
 import viser
 
 from ..sim.loop import Loop
-from ..sim.record import FRAME_COLUMNS, record_meta, write_record
+from ..sim.record import FRAME_COLUMNS, STREAM_DIR, RecordStream, record_meta, write_record
 from ..sim.runner import compute_metrics
 from ..study.playback import log_segments
 from .realtime import RealtimeRunner
@@ -34,6 +40,7 @@ DEFAULT_ROOT = "records"
 RECORD_LABEL = "record"
 STOP_LABEL = "stop recording"
 SAVING_LABEL = "saving the record..."
+STREAM_PERIOD_S = 0.25  # [s] the recording is appended to its folder this often
 _FOUND = FRAME_COLUMNS.index("found")
 
 
@@ -58,6 +65,7 @@ def _recorded_run(loop: Loop, log, events: list, frames: list, start: dict):
         force_bound=loop.force_bound, camera=loop.camera,
         guard=types.SimpleNamespace(rejected=loop.guard.rejected - start["rejected"],
                                     limits=loop.guard.limits.copy()),
+        plant=types.SimpleNamespace(unstable=getattr(loop.plant, "unstable", None)),
         marker_lost_frames=int(np.count_nonzero(found < 0.5)),
         safety_stops=sum(e["kind"] == "safe_stop" for e in events),
         safety_reason=loop.safety_reason, steps=log.n, law_name=loop.law_name,
@@ -95,6 +103,9 @@ class Recorder:
         self._lock = threading.Lock()
         self._folder: pathlib.Path | None = None
         self._writer: threading.Thread | None = None
+        self._inbox: queue.Queue | None = None
+        self._client: viser.ClientHandle | None = None
+        self._abandon = threading.Event()
         self._idle = threading.Event()
         self._idle.set()
         self.button = server.gui.add_button(RECORD_LABEL, icon=viser.Icon.PLAYER_RECORD,
@@ -125,19 +136,30 @@ class Recorder:
             self.state = "recording"
             self._idle.clear()
             now = _dt.datetime.now(_dt.timezone.utc)
-            self._folder = record_folder(self.root, self.scenario_name, now)
+            folder = self._folder = record_folder(self.root, self.scenario_name, now)
             start = self._start = {"wall": time.perf_counter(), "rejected": 0,
                                    "utc": now.isoformat(timespec="seconds")}
+            inbox = self._inbox = queue.Queue()
+            self._abandon = threading.Event()
 
         def begin(loop: Loop) -> None:
             start["rejected"] = loop.guard.rejected
             start["t"] = loop.plant.time
             loop.start_recording()
+            inbox.put(("meta", self._meta(loop)))
 
         self.runner.submit(begin)
+        self._writer = threading.Thread(target=self._stream, args=(folder, inbox),
+                                        name="hvfc-record-writer", daemon=True)
+        self._writer.start()
         self.button.label = STOP_LABEL
         self.button.icon = viser.Icon.PLAYER_STOP
-        return self._folder
+        return folder
+
+    def _meta(self, loop: Loop) -> dict:
+        meta = record_meta(loop)
+        meta.update(source="page", started_utc=self._start["utc"])
+        return meta
 
     def stop(self, client: viser.ClientHandle | None = None) -> pathlib.Path:
         """Stop recording; the record is written off the loop thread (`wait` for it)."""
@@ -145,20 +167,20 @@ class Recorder:
             if self.state != "recording":
                 raise RuntimeError(f"recorder: cannot stop while {self.state}")
             self.state = "saving"
-            folder, start = self._folder, self._start
+            folder, start, inbox = self._folder, self._start, self._inbox
+            self._client = client
         self.button.label = SAVING_LABEL
         self.button.disabled = True
 
         def end(loop: Loop) -> None:
+            if not loop.recording:  # its start failed (runner.errors says why)
+                inbox.put(("end", None))
+                return
+            tail = loop.drain_recording()
             log, events, frames = loop.stop_recording()
-            meta = record_meta(loop)
-            meta.update(source="page", started_utc=start["utc"])
             run = _recorded_run(loop, log, events, frames, start)
             wall = time.perf_counter() - start["wall"]
-            self._writer = threading.Thread(
-                target=self._write, args=(folder, meta, log, events, frames, run, wall, client),
-                name="hvfc-record-writer", daemon=True)
-            self._writer.start()
+            inbox.put(("end", (tail, self._meta(loop), log, events, frames, run, wall)))
 
         self.runner.submit(end)
         return folder
@@ -171,39 +193,101 @@ class Recorder:
 
     def close(self, timeout: float = 30.0) -> bool:
         """Save a recording still under way and wait for it (call it while the runner
-        still runs: the loop thread stops the log); False if it was not saved in time."""
+        still runs: the loop thread stops the log); False if it was not saved in time
+        (what was streamed stays in its folder, a partial record)."""
         with self._lock:
             recording = self.state == "recording"
         if recording:
             self.stop()
         if self._idle.wait(timeout):
             return True
+        self._abandon.set()
         self.errors.append(f"record {self._folder}: not saved within {timeout} s")
         return False
 
     # -- the writer thread ---------------------------------------------------------------
-    def _write(self, folder, meta, log, events, frames, run, wall, client) -> None:
+    def _stream(self, folder: pathlib.Path, inbox: queue.Queue) -> None:
+        """Append what the loop hands over to folder/stream/ every STREAM_PERIOD_S until
+        the stop, then write the record."""
+        stream: RecordStream | None = None
+        next_drain = time.monotonic() + STREAM_PERIOD_S
         try:
-            metrics = _record_metrics(run, wall) if log.n > 0 else None
-            write_record(folder, meta, log, events, frames, metrics)
-        except Exception as exc:  # a failed save must not take the page down
-            message = f"{type(exc).__name__}: {exc}"
-            self.errors.append(f"record {folder}: {message}")
-            self._notify(client, "Record not saved", f"{folder}: {message}", "red")
-        else:
-            self.saved.append(folder)
-            seconds = log.n * float(meta["dt"])
-            self._notify(client, "Record saved",
-                         f"{folder.resolve()} ({seconds:.1f} s, {log.n} ticks, "
-                         f"{len(frames)} camera frames); replay it with: hvfc replay {folder}",
-                         "green")
+            while not self._abandon.is_set():
+                try:
+                    kind, payload = inbox.get(timeout=max(0.0, next_drain - time.monotonic()))
+                except queue.Empty:
+                    self.runner.submit(lambda loop: inbox.put(("parts", loop.drain_recording())))
+                    next_drain = time.monotonic() + STREAM_PERIOD_S
+                    continue
+                if kind == "meta":
+                    stream = RecordStream(folder, payload)
+                elif kind == "parts":
+                    stream = self._append(stream, folder, payload)
+                else:  # "end"
+                    if payload is not None:
+                        stream = self._append(stream, folder, payload[0])
+                    if stream is not None:
+                        stream.close()
+                    self._finish(folder, payload)
+                    return
         finally:
+            if stream is not None:
+                stream.close()
             with self._lock:
                 self.state = "idle"
             self.button.label = RECORD_LABEL
             self.button.icon = viser.Icon.PLAYER_RECORD
             self.button.disabled = False
             self._idle.set()
+
+    def _append(self, stream: RecordStream | None, folder, parts) -> RecordStream | None:
+        """Append `parts` to the stream; a failure (a full disk) is said once, and the
+        recording goes on in memory (the stop still writes the record)."""
+        if stream is None:
+            return None
+        try:
+            stream.append(*parts)
+            return stream
+        except Exception as exc:
+            message = f"{type(exc).__name__}: {exc}"
+            self.errors.append(f"record {folder}: streaming stopped: {message}")
+            self._notify(None, "Record not streamed", f"{folder}: {message} (the recording "
+                         f"goes on in memory, written at the stop)", "yellow")
+            stream.close()
+            return None
+
+    def _finish(self, folder: pathlib.Path, payload) -> None:
+        """Write the record (nothing if no tick was recorded) and tell the browser."""
+        client = self._client
+        log = None if payload is None else payload[2]
+        if log is None or log.n == 0:
+            shutil.rmtree(folder / STREAM_DIR, ignore_errors=True)
+            if folder.is_dir() and not any(folder.iterdir()):
+                folder.rmdir()
+            self._notify(client, "Nothing recorded", "the recording stopped before the "
+                         "loop's first tick (was the run paused?): no record written",
+                         "yellow")
+            return
+        _tail, meta, log, events, frames, run, wall = payload
+        try:
+            metrics = _record_metrics(run, wall)
+        except Exception as exc:  # the record is worth keeping without its metrics
+            metrics = None
+            self.errors.append(f"record {folder}: no metrics: {type(exc).__name__}: {exc}")
+        try:
+            write_record(folder, meta, log, events, frames, metrics)
+        except Exception as exc:  # a failed save must not take the page down
+            message = f"{type(exc).__name__}: {exc}"
+            self.errors.append(f"record {folder}: {message}")
+            self._notify(client, "Record not saved", f"{folder}: {message} (what was "
+                         f"streamed is there, a partial record)", "red")
+            return
+        self.saved.append(folder)
+        seconds = log.n * float(meta["dt"])
+        self._notify(client, "Record saved",
+                     f"{folder.resolve()} ({seconds:.1f} s, {log.n} ticks, "
+                     f"{len(frames)} camera frames); replay it with: hvfc replay {folder}",
+                     "green")
 
     def _notify(self, client, title: str, body: str, color: str) -> None:
         clients = [client] if client is not None else list(self.server.get_clients().values())

@@ -56,7 +56,8 @@ class ReplayPage:
             gui.add_markdown(
                 f"`{self.record.folder}`  \n{pb.ticks} ticks ({pb.duration:.3f} s), "
                 f"{len(pb.frames)} camera frames, vision `{meta.get('vision')}`, "
-                f"law at the end `{meta.get('law')}`")
+                f"law at the end `{meta.get('law')}`"
+                + (f"  \n**{self.record.note}**" if self.record.partial else ""))
             self.status = gui.add_markdown("")
         with gui.add_folder("Replay"):
             self.slider = gui.add_slider("time", min=0.0, max=max(pb.duration, pb.dt),
@@ -97,7 +98,7 @@ class ReplayPage:
         def _(event) -> None:
             if event.client is None:  # the player moved it
                 return
-            self.seek(float(self.slider.value), from_slider=True)
+            self.seek(self.slider.value, from_slider=True)
 
         @self.play_button.on_click
         def _(_event) -> None:
@@ -105,7 +106,8 @@ class ReplayPage:
 
         @self.speed.on_update
         def _(_event) -> None:
-            self.set_speed(SPEEDS[self.speed.value])
+            if self.speed.value in SPEEDS:  # (a raw client could send anything)
+                self.set_speed(SPEEDS[self.speed.value])
 
         for button, step in ((self.back_step, ("time", -1)), (self.back_frame, ("frame", -1)),
                              (self.forward_frame, ("frame", 1)),
@@ -113,14 +115,21 @@ class ReplayPage:
             button.on_click(lambda _event, step=step: self.step(*step))
 
     def seek(self, time_s: float, from_slider: bool = False) -> None:
-        """Show record time `time_s` [s] (play goes on from there if playing)."""
-        if not math.isfinite(time_s):
-            self.errors.append(f"time: must be finite, got {time_s!r}")
-            return
+        """Show record time `time_s` [s], clamped to the record (play goes on from there
+        if playing); a value that is not a finite number leaves the shown tick. A browser's
+        slider asking for a time the record lacks is put back at the time shown."""
+        try:
+            time_s = float(time_s)
+        except (TypeError, ValueError):
+            time_s = math.nan
+        finite = math.isfinite(time_s)
+        tick = self.playback.tick_at(time_s) if finite else max(self.shown_tick, 0)
         with self._lock:
-            self._request = self.playback.tick_at(time_s)
+            self._request = tick
             self._slider_moved = from_slider  # the browser's slider is there already
         self._wake.set()
+        if from_slider and not (finite and 0.0 <= time_s <= self.playback.duration):
+            self.slider.value = self.playback.time_of(tick)
 
     def set_playing(self, playing: bool) -> None:
         """Play from the shown time (from the start, if at the end), or pause."""
@@ -246,23 +255,26 @@ class ReplayPage:
             self.slider.value = time_s
         if cursor:
             self.plots.cursor(time_s)
-        self.status.content = self._status(tick, k)
+        self.status.content = status_text(pb, tick, k)
         self.shown_tick = tick
 
-    def _status(self, tick: int, k: int) -> str:
-        pb, log = self.playback, self.playback.log
-        law = pb.last_event(tick, ("law",))
-        f_d = pb.last_event(tick, ("start", "f_d"))
-        last = pb.last_event(tick)
-        frame = "none yet" if k < 0 else f"{int(pb.frames[k, 0])}"
-        event = "none" if last is None else f"{last['kind']} at sim {last['t']:.3f} s"
-        return (f"t = {pb.time_of(tick):.3f} s (sim {log['t'][tick]:.3f} s), tick {tick} of "
-                f"{pb.ticks - 1}, camera frame {frame}  \n"
-                f"law `{law['law'] if law else self.record.meta.get('law')}`, "
-                f"f_d {f_d['f_d'] if f_d else self.record.meta.get('f_d')} N, "
-                f"|F_e| {np.linalg.norm(log['F_e'][tick]):.2f} N, "
-                f"contact {'yes' if log['contact'][tick] > 0.5 else 'no'}  \n"
-                f"last event: {event}")
+
+def status_text(pb: Playback, tick: int, k: int) -> str:
+    """The replay's status line at `tick` (camera frame `k`, -1: none yet)."""
+    log, meta = pb.log, pb.record.meta
+    law = pb.last_event(tick, ("law",))
+    f_d = pb.last_event(tick, ("start", "f_d"))
+    last = pb.last_event(tick)
+    frame = "none yet" if k < 0 else f"{int(pb.frames[k, 0])}"
+    event = "none" if last is None else f"{last['kind']} at sim {last['t']:.3f} s"
+    partial = "**partial record**, " if pb.record.partial else ""
+    return (f"{partial}t = {pb.time_of(tick):.3f} s (sim {log['t'][tick]:.3f} s), tick {tick} "
+            f"of {pb.ticks - 1}, camera frame {frame}  \n"
+            f"law `{law['law'] if law else meta.get('law')}`, "
+            f"f_d {f_d['f_d'] if f_d else meta.get('f_d')} N, "
+            f"|F_e| {np.linalg.norm(log['F_e'][tick]):.2f} N, "
+            f"contact {'yes' if log['contact'][tick] > 0.5 else 'no'}  \n"
+            f"last event: {event}")
 
 
 def replay(record_path, host: str = "127.0.0.1", port: int = 8080) -> None:

@@ -46,22 +46,27 @@ def _scales(duration: float) -> dict:
             "y": {"auto": True}, "cursor": {"auto": False, "range": (0.0, 1.0)}}
 
 
+def plot_series(playback: Playback) -> tuple[np.ndarray, dict]:
+    """The plots' x [s] (record time, every k-th tick: at most PLOT_POINTS) and their
+    series there."""
+    log, n = playback.log, playback.ticks
+    stride = max(1, int(math.ceil(n / PLOT_POINTS)))
+    idx = np.unique(np.append(np.arange(0, n, stride), n - 1))
+    e_px = np.linalg.norm(log["p_true"] - log["p_d"], axis=1)
+    return idx * playback.dt, {
+        "pixel": (e_px[idx],),
+        "force": (np.linalg.norm(log["F_e"], axis=1)[idx], playback.set_point_series()[idx]),
+        "tau_h": (np.linalg.norm(log["tau_h"], axis=1)[idx],),
+        "V": (np.asarray(log["V"])[idx],),
+    }
+
+
 class ReplayPlots:
     """Pixel error, ||F_e|| with f_d, ||tau_h|| and V over the whole record, each with a
     vertical cursor line (a series of two points at the shown time) at `cursor(time)`."""
 
     def __init__(self, gui: viser.GuiApi, playback: Playback) -> None:
-        log, n = playback.log, playback.ticks
-        stride = max(1, int(math.ceil(n / PLOT_POINTS)))
-        idx = np.unique(np.append(np.arange(0, n, stride), n - 1))
-        self.x = idx * playback.dt  # [s] record time
-        e_px = np.linalg.norm(log["p_true"] - log["p_d"], axis=1)
-        self.series = {
-            "pixel": (e_px[idx],),
-            "force": (np.linalg.norm(log["F_e"], axis=1)[idx], playback.set_point_series()[idx]),
-            "tau_h": (np.linalg.norm(log["tau_h"], axis=1)[idx],),
-            "V": (np.asarray(log["V"])[idx],),
-        }
+        self.x, self.series = plot_series(playback)
         labels = {
             "pixel": ("pixel error", ({"label": "pixel error [px]", "stroke": "red"},)),
             "force": ("contact force", ({"label": "|F_e| [N]", "stroke": "orange"},

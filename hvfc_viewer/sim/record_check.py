@@ -7,6 +7,7 @@ the field.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import zipfile
@@ -15,7 +16,7 @@ import numpy as np
 
 from ..rig.scene import ConfigError
 from .log import LOG_FIELDS
-from .scenario import Scenario, scenario_from_dict
+from .scenario import Scenario, run_duration, scenario_from_dict
 
 RECORD_VERSION = 1
 FRAME_COLUMNS = ("index", "t_exposure", "t_delivery", "found", "u", "v")
@@ -175,11 +176,16 @@ def check_meta(meta, where: str) -> Scenario:
     doc = meta.get("scenario")
     if not isinstance(doc, dict):
         raise ConfigError(f"{where}: meta.scenario: expected a table, got {_short(doc)}")
-    if not _is_number(meta.get("duration")):
+    duration = meta.get("duration")
+    if not _is_number(duration):
         raise ConfigError(f"{where}: meta.duration: expected a finite number [s], got "
-                          f"{_short(meta.get('duration'))}")
+                          f"{_short(duration)}")
     try:
-        return scenario_from_dict({**doc, "duration": meta["duration"]})
+        duration = run_duration("meta.duration", duration)
+    except ConfigError as exc:
+        raise ConfigError(f"{where}: {exc}") from None
+    try:
+        return dataclasses.replace(scenario_from_dict(doc), duration=duration)
     except ConfigError as exc:
         raise ConfigError(f"{where}: meta.scenario: {exc}") from None
     except Exception as exc:  # the scenario's own checks should say it; if not, say this
