@@ -244,7 +244,10 @@ def test_rerun_export_is_written_and_reads_back(headless, tmp_path):
 
 # -- slow: the replay page over the websocket --------------------------------------------
 @pytest.mark.slow
-def test_replay_page_serves_seeks_steps_and_plays(headless):
+def test_replay_page_serves_seeks_steps_and_plays(headless, monkeypatch):
+    import types
+
+    from hvfc_viewer.app import replay
     from hvfc_viewer.app.replay import ReplayPage
 
     page = ReplayPage(headless[0], port=free_port()).start()
@@ -295,20 +298,26 @@ def test_replay_page_serves_seeks_steps_and_plays(headless):
             page.wait_shown(1100)
             wait_until(lambda: abs(c.scene_node("/surface")["position"][2] - surface[2] + 0.004)
                        < 1e-6, what="the surface 4 mm lower")
-            # play at 0.25x: a quarter of a second of record per second of wall time
+            # play at 0.25x: a quarter of a second of record per second of wall time, on
+            # a player's clock of the test's own (exact, however busy the machine)
             play = c.gui_id("play")
             c.send_gui_value("speed", "0.25x")
             c.send_gui_value("time", 0.1)
             page.wait_shown(100)
+            wall = [1000.0]  # [s] the player's clock, moved by the test alone
+            monkeypatch.setattr(replay, "time", types.SimpleNamespace(
+                perf_counter=lambda: wall[0], monotonic=time.monotonic, sleep=time.sleep))
             c.click_button(play)
-            wait_until(lambda: page.shown_tick > 110, what="play to start")
-            w1, tick1 = time.monotonic(), page.shown_tick
-            time.sleep(1.0)
-            w2, tick2 = time.monotonic(), page.shown_tick
-            rate = (tick2 - tick1) * pb.dt / (w2 - w1)
-            assert 0.15 < rate < 0.35, rate
+            # (the player has taken the request: its play clock starts at 1000 s)
+            wait_until(lambda: page.playing and page._request is None, what="play to start")
+            for seconds in (1.0, 2.0):  # of wall time
+                wall[0] = 1000.0 + seconds
+                wait_until(lambda s=seconds: page.shown_tick >= 100 + 0.25 * s / pb.dt - 1,
+                           what=f"{0.25 * seconds} s of record played")
+                assert page.shown_tick - 100 == pytest.approx(0.25 * seconds / pb.dt, abs=1)
             c.click_button(play)  # pause
             wait_until(lambda: not page.playing, what="pause")
+            monkeypatch.undo()  # the wall clock again
             time.sleep(0.2)
             paused_at = page.shown_tick
             time.sleep(0.3)
