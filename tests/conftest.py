@@ -38,9 +38,10 @@ def press(plant: Plant, robot: PandaModel, force: float, seconds: float,
 # takes now (other work shares the 2 cores). Every timeout of the tests is in seconds of a
 # quiet machine and is multiplied by it (`scaled`, `wait_until`); no test asserts a speed.
 SLOWNESS_ENV = "HVFC_TEST_SLOWNESS"  # set it to a number to force the factor
-# [s] WORKLOAD's CPU time on this machine (2 cores): 0.064-0.12 s measured with others
-# at work, 0.10 alone (thread_time); the wall time it takes now, over this, is the factor.
-WORKLOAD_QUIET_S = 0.08
+# [s] the workload's CPU time on this machine (2 cores, thread_time): 0.094-0.10 s most
+# often, 0.064-0.12 with others at work; the wall time it takes now, over this, is the
+# factor (about 1 on a quiet machine: its wall time is its CPU time).
+WORKLOAD_QUIET_S = 0.10
 SLOWNESS_MAX = 10.0  # a machine slower than this is broken, not busy: timeouts stop growing
 _slowness: list[float] = []  # the largest factor measured this session
 
