@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import math
 import pathlib
+import sys
 import threading
 import time
 
@@ -280,5 +281,7 @@ def status_text(pb: Playback, tick: int, k: int) -> str:
 def replay(record_path, host: str = "127.0.0.1", port: int = 8080) -> None:
     """Serve the replay of the record at `record_path` until interrupted (Ctrl-C)."""
     page = ReplayPage(load_record(record_path), host=host, port=port).start()
+    if page.record.partial:
+        print(f"hvfc replay: {page.record.note}", file=sys.stderr, flush=True)
     serve_until_interrupted(
         page, f"hvfc replay: {page.record.folder} at http://{host}:{page.port}  (Ctrl-C to stop)")
