@@ -78,7 +78,7 @@ def per_call_us(fns: dict, reps: int, batch: int, warmup: int = 200) -> dict[str
 
 def pressing_state(seconds: float = 3.0):
     """A loop advanced `seconds` into the default scenario, and the law's inputs there."""
-    loop = Loop(load_scenario(DEFAULT), vision="project", log=False)
+    loop = Loop.from_scenario(load_scenario(DEFAULT), vision="project", log=False)
     for _ in range(int(round(seconds / loop.dt))):
         loop.tick()
     plant, robot, cam = loop.plant, loop.robot, loop.camera
@@ -122,10 +122,11 @@ def main() -> None:
         guard(hvfc(t, meas, ref, gains, cam).tau)
 
     tau = hvfc(terms, meas, ref, gains, cam).tau
-    fparams, fstate, cols = loop._fparams, loop._fstate.copy(), loop._cols
-    sparams, zstate, xparams = loop._sparams, loop._zstate.copy(), loop._xparams
-    last, row, law_out = guard.last.copy(), loop._row.copy(), loop._law_out.copy()
-    axis, Jw = loop._no_axis
+    c = loop.controller  # its compiled step's arrays, called here directly
+    fparams, fstate, cols = c._fparams, c._fstate.copy(), c._cols
+    sparams, zstate, xparams = c._sparams, c._zstate.copy(), c._xparams
+    last, row, law_out = guard.last.copy(), loop._row.copy(), c._law_out.copy()
+    axis, Jw = c._no_axis
     still = np.zeros(2)
 
     def loop_step():

@@ -180,7 +180,7 @@ def renders(n: int = 30) -> None:
     from hvfc_viewer.sim.loop import Loop
     from hvfc_viewer.sim.scenario import load_scenario
 
-    loop = Loop(load_scenario("default"), log=False)
+    loop = Loop.from_scenario(load_scenario("default"), log=False)
     for _ in range(50):
         loop.tick()
     plant, s = loop.plant, loop.snapshot()

@@ -26,7 +26,8 @@ class Sample:
 
 
 def make_sample(root: pathlib.Path) -> Sample:
-    loop = Loop(dataclasses.replace(load_scenario("default"), duration=RUN_S), vision="project")
+    sc = dataclasses.replace(load_scenario("default"), duration=RUN_S)
+    loop = Loop.from_scenario(sc, vision="project")
     try:
         for _ in range(int(round(RUN_S / loop.dt))):
             loop.tick()

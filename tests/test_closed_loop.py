@@ -66,7 +66,7 @@ def test_window_readout_runs_as_the_full_frames_do(monkeypatch):
     sc = load_scenario(ASSETS_DIR / "scenarios" / "case1_ellipse.toml")
     logs, full_renders = {}, {}
     for readout in ("full", "window"):
-        loop = Loop(sc, vision="render", readout=readout)
+        loop = Loop.from_scenario(sc, vision="render", readout=readout)
         count = {"n": 0}
         render = loop.plant.render
 
@@ -206,7 +206,7 @@ def test_a_non_finite_command_is_never_sent_and_is_reported():
 
     sc = regulation((0, 0, 0), duration=2.0)
     reference = run(sc, vision="project", duration=1.501)
-    loop = Loop(sc, vision="project")
+    loop = Loop.from_scenario(sc, vision="project")
     try:
         real = loop.plant.wrist_force
         for _ in range(500):

@@ -120,7 +120,7 @@ def test_with_its_terms_off_the_extended_law_is_hvfc():
         "c_graze": 0.0}})
     logs = {}
     for law in ("hvfc", "extended"):
-        loop = Loop(sc, vision="project", law=law)
+        loop = Loop.from_scenario(sc, vision="project", law=law)
         try:
             for _ in range(1000):
                 loop.tick()
@@ -216,7 +216,7 @@ def case1_runs():
     """Case 1 (mu = 0.3), 16 s (the ellipse from 2 s, errors from 5 s), project vision."""
     out = {}
     for law in ("hvfc", "extended"):
-        loop = Loop(scenario_from_dict({**load_scenario("case1_ellipse").doc,
+        loop = Loop.from_scenario(scenario_from_dict({**load_scenario("case1_ellipse").doc,
                                         "duration": 16.0}), vision="project", law=law)
         try:
             for _ in range(16000):
@@ -298,12 +298,13 @@ def test_the_loop_linearised_at_contact_is_stable(rpy):
     sc = scenario_from_dict({"duration": 30.0, "target": {"pixel": [370, 300]},
                              "surface": {"rpy_deg": list(rpy), "point": BELOW_TIP}})
     for law in ("hvfc", "pvfc", "extended"):
-        loop = Loop(sc, vision="project", law=law, log=False)
+        loop = Loop.from_scenario(sc, vision="project", law=law, log=False)
         try:
             lin = st.linearise(loop, settle_s=12.0)
             assert np.abs(lin.eigenvalues).max() < 1.0, (law, lin.eigenvalues[:3])
             if law == "hvfc":
-                base, z0 = st.settle(Loop(sc, vision="project", law=law, log=False), 12.0, 100)
+                again = Loop.from_scenario(sc, vision="project", law=law, log=False)
+                base, z0 = st.settle(again, 12.0, 100)
                 lam = lin.eigenvalues[np.argmin(np.abs(np.imag(lin.eigenvalues)) > 1e-9)]
                 w, V = np.linalg.eig(lin.Phi)
                 v = np.real(V[:, np.argmin(np.abs(w - lam))])

@@ -26,7 +26,7 @@ def run_default(seconds, vision="project", readout="full", **tables):
             doc.setdefault(k, {}).update(v)
         else:
             doc[k] = v
-    loop = Loop(scenario_from_dict(doc), vision=vision, readout=readout)
+    loop = Loop.from_scenario(scenario_from_dict(doc), vision=vision, readout=readout)
     try:
         for _ in range(int(round(seconds * 1000))):
             loop.tick()
@@ -69,7 +69,7 @@ def test_the_page_hiding_the_marker_renders_no_full_frame():
     frame too, every frame: a tick ~3.5x a visible one's). OpenCV still looks and finds
     nothing; shown again, the marker is found at once."""
     doc = {**DEFAULT, "duration": 3.0}
-    loop = Loop(scenario_from_dict(doc), vision="render", readout="window")
+    loop = Loop.from_scenario(scenario_from_dict(doc), vision="render", readout="window")
     renders = {"full": 0, "window": 0}
     full, window = loop.plant.render, loop.plant.render_window
 
@@ -152,7 +152,7 @@ def test_ft_noise_spikes_and_the_driver_filter(sensors, force_error):
     assert m["force_error_final_N"] < force_error
     assert m["force_max_N"] < m["force_bound_N"]
     if "force_spike_rate_hz" in sensors:
-        assert 30 < loop.force_sensor.spikes < 70  # ~50 in 10 s
+        assert 30 < loop.sensing.force_sensor.spikes < 70  # ~50 in 10 s
         assert not np.any(a["safety"].astype(int) & 2)  # the force bound never acted
 
 

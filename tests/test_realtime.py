@@ -22,7 +22,7 @@ TICK = 0.001  # [s] the loop's simulated time step
 
 @pytest.fixture()
 def loop():
-    return Loop(scenario_from_dict({"duration": 60.0}), vision="project", log=False)
+    return Loop.from_scenario(scenario_from_dict({"duration": 60.0}), vision="project", log=False)
 
 
 class SteppedClock:
@@ -172,7 +172,8 @@ def test_commands_from_other_threads_apply_and_bad_ones_are_recorded(loop):
         t0 = time.time()
         while "law: expected one of" not in r.errors[-1] and time.time() - t0 < scaled(5.0):
             time.sleep(0.01)
-        assert "law: expected one of ('hvfc', 'pvfc', 'extended'), got 'lqr'" in r.errors[-1]
+        assert ("law: expected one of ('hvfc', 'pvfc', 'extended') or 'package.module:Class', "
+                "got 'lqr'") in r.errors[-1]
         assert loop.law_name == "hvfc"
         t = r.latest().snapshot.t
         wait_until(lambda: r.latest().snapshot.t > t, 1.0, "the loop to run on")

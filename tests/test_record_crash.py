@@ -39,8 +39,8 @@ def sample(tmp_path_factory):
 
 
 def _loop(log=False):
-    return Loop(dataclasses.replace(load_scenario("default"), duration=1.0), vision="project",
-                log=log)
+    sc = dataclasses.replace(load_scenario("default"), duration=1.0)
+    return Loop.from_scenario(sc, vision="project", log=log)
 
 
 def test_drains_hand_over_every_row_event_and_frame_once():
@@ -188,7 +188,7 @@ from hvfc_viewer.app.recorder import Recorder
 from hvfc_viewer.sim.loop import Loop
 from hvfc_viewer.sim.scenario import load_scenario
 
-loop = Loop(load_scenario("default"), vision="project", log=False)
+loop = Loop.from_scenario(load_scenario("default"), vision="project", log=False)
 runner = RealtimeRunner(loop, realtime=True)
 server = viser.ViserServer(host="127.0.0.1", port=int(sys.argv[2]), verbose=False)
 recorder = Recorder(server, runner, "default", root=sys.argv[1])

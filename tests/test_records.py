@@ -46,7 +46,7 @@ def headless(tmp_path_factory):
     from hvfc_viewer.sim.loop import Loop
     from hvfc_viewer.sim.runner import compute_metrics
 
-    loop = Loop(_scenario(), vision="render", readout="window")
+    loop = Loop.from_scenario(_scenario(), vision="render", readout="window")
     kept = {}
     try:
         for k in range(int(round(RUN_S / loop.dt))):
@@ -343,7 +343,7 @@ def test_page_recorder_writes_a_record_that_replays(tmp_path):
     from hvfc_viewer.app.recorder import RECORD_LABEL, STOP_LABEL, Recorder
     from hvfc_viewer.sim.loop import Loop
 
-    loop = Loop(_scenario(), vision="render", log=False)
+    loop = Loop.from_scenario(_scenario(), vision="render", log=False)
     runner = RealtimeRunner(loop, realtime=False)
     server = viser.ViserServer(host="127.0.0.1", port=free_port(), verbose=False)
     recorder = Recorder(server, runner, scenario_name="default", root=tmp_path / "records")

@@ -83,7 +83,7 @@ def test_the_logged_torques_are_the_references(robot, scenario, law):
     (`tau_cmd`) is the reference's at the logged inputs, with K_s scaled by the vision
     weight `w` as the loop applies it."""
     sc = dataclasses.replace(load_scenario(scenario), duration=0.4)
-    loop = Loop(sc, vision="project", law=law)
+    loop = Loop.from_scenario(sc, vision="project", law=law)
     for _ in range(int(round(sc.duration / loop.dt))):
         loop.tick()
     a = loop.log.arrays()

@@ -260,7 +260,7 @@ def test_no_force_bound_is_above_three_times_the_largest_admissible_f_d():
             scenario_from_dict({"force": {"f_d": value}})
     with pytest.raises(ConfigError, match="safety.max_force_N: must be <= 90.0"):
         SafetyConfig(max_force_N=90.001)
-    loop = Loop(scenario_from_dict({"duration": 0.01}), vision="project", log=False)
+    loop = Loop.from_scenario(scenario_from_dict({"duration": 0.01}), vision="project", log=False)
     try:
         for value in (200.0, 1e308, 0.49, "8", True):
             with pytest.raises(ConfigError, match=r"^f_d: .* \(admissible: 0.5 to 30 N\)"):
@@ -312,7 +312,7 @@ def test_every_touch_reaches_f_d(camera):
         point = TIP0 - (MARKER_RADIUS + gap) * n
         sc = scenario_from_dict({"duration": 5.0, "camera": CAMERAS[camera],
                                  "surface": {"point": point.tolist(), "rpy_deg": list(rpy)}})
-        loop = Loop(sc, vision="project")
+        loop = Loop.from_scenario(sc, vision="project")
         try:
             for _ in range(5000):
                 loop.tick()
@@ -370,7 +370,7 @@ def test_a_safe_stop_holds_the_arm_is_counted_and_reset_clears_it():
     clears it (the loop runs on)."""
     sc = scenario_from_dict({"duration": 6.0, "disturbance": [
         {"link": 4, "force": [0.0, -100.0, 0.0], "start": 3.0, "stop": 3.6}]})
-    loop = Loop(sc, vision="project")
+    loop = Loop.from_scenario(sc, vision="project")
     try:
         for _ in range(5500):
             loop.tick()

@@ -172,7 +172,7 @@ def check(doc: dict, touched: set[str]) -> str:
         return "refused"
     try:
         try:
-            loop = Loop(sc, vision="project", plant=plant)
+            loop = Loop.from_scenario(sc, vision="project", plant=plant)
         except ConfigError as exc:  # the targets' admission, with the rig built
             assert _names_a_key(str(exc), touched), (str(exc), touched)
             return "refused"

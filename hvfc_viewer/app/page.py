@@ -68,7 +68,7 @@ class App:
         # Vision reads the window around the last detection (as `hvfc run` does by default);
         # the frames the pages show are rendered as often as they take them, at the size
         # they draw them.
-        self.loop = Loop(self.scenario, vision="render", plant=plant, log=False,
+        self.loop = Loop.from_scenario(self.scenario, vision="render", plant=plant, log=False,
                          readout="window")
         self.runner = RealtimeRunner(self.loop, realtime=realtime)
         # viser's page, lighter without a GPU, behind the input funnel

@@ -16,7 +16,8 @@ import pathlib
 from numba.core import caching
 
 HERE = pathlib.Path(__file__).resolve().parent
-KERNEL_SOURCES = ("layout.py", "kernels.py", "safety.py", "extended.py", "step.py")
+KERNEL_SOURCES = ("layout.py", "records.py", "kernels.py", "safety.py", "extended.py",
+                  "step.py")
 
 
 def sources_digest(paths) -> bytes:

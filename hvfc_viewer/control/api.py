@@ -40,6 +40,10 @@ from __future__ import annotations
 import abc
 import importlib
 import importlib.metadata
+import importlib.util
+import os
+import pathlib
+import sys
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -129,13 +133,16 @@ def entry_point_laws() -> dict[str, str]:
 
 
 def load_law_class(spec: str) -> type[Law]:
-    """The Law subclass that "package.module:Class" names; LawError saying why not."""
-    module_name, sep, class_name = spec.partition(":")
+    """The Law subclass that "package.module:Class" or "path/to/file.py:Class" names;
+    LawError saying why not."""
+    module_name, sep, class_name = spec.rpartition(":")
     if not sep or not module_name or not class_name:
         raise LawError(f"law {spec!r}: expected a built-in name or 'package.module:Class'")
     try:
-        module = importlib.import_module(module_name)
-    except Exception as exc:  # an import error of the user's module, with its reason
+        module = _import(module_name)
+    except LawError:
+        raise
+    except Exception as exc:  # an error of the user's module, with its reason
         raise LawError(f"law {spec!r}: cannot import {module_name} "
                        f"({type(exc).__name__}: {exc})") from None
     cls = getattr(module, class_name, None)
@@ -145,3 +152,25 @@ def load_law_class(spec: str) -> type[Law]:
         raise LawError(f"law {spec!r}: {class_name} does not define "
                        f"{', '.join(sorted(cls.__abstractmethods__))}")
     return cls
+
+
+def _import(module_name: str):
+    """A module by its dotted name (found from the working folder too), or a .py file."""
+    if module_name.endswith(".py"):
+        path = pathlib.Path(module_name)
+        if not path.is_file():
+            raise LawError(f"law file {module_name}: no such file")
+        name = f"hvfc_viewer_user_law_{path.stem}"
+        if name not in sys.modules:
+            spec = importlib.util.spec_from_file_location(name, path)
+            module = importlib.util.module_from_spec(spec)
+            sys.modules[name] = module
+            try:
+                spec.loader.exec_module(module)
+            except BaseException:
+                del sys.modules[name]
+                raise
+        return sys.modules[name]
+    if os.getcwd() not in sys.path and "" not in sys.path:
+        sys.path.append(os.getcwd())  # as `python -m` would find it
+    return importlib.import_module(module_name)

@@ -68,10 +68,11 @@ OVERSPEED = 1.5  # a joint this many times faster than its speed limit stops at 
 REASON_NONE, REASON_NON_FINITE = 0, 1  # then 2 + LIMIT_k: that limit held too long
 REASON_OVERSPEED = 2 + N_LIMITS
 REASON_UNSTABLE = REASON_OVERSPEED + 1  # the plant's physics failed (rig/plant.py)
+REASON_LAW_ERROR = REASON_UNSTABLE + 1  # a user's law raised (sim/controller.py)
 REASONS = ("none", "non-finite state", "torque limit held", "force bound held",
            "tool-tip speed limit held", "joint speed limit held",
            "joint position limit held", "non-finite commands held",
-           "a joint at 1.5 times its speed limit", "simulation unstable")
+           "a joint at 1.5 times its speed limit", "simulation unstable", "the law raised")
 
 # The extended law's parameters (control/extended.py): the velocity feed-forward's gain,
 # the nullspace tool-axis hold's stiffness [N m/rad] and damping [N m s/rad], and the axis

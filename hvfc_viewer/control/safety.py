@@ -210,7 +210,8 @@ def reflexes(params, fstate, J, q, dq, dx, F_e, F_net, tau, f_d):
 
 
 @njit(f"void({_A1}, float64)", **_OPTS)
-def _latch(zstate, reason):
+def latch(zstate, reason):
+    """Latch a safe stop with `reason` (an index of layout.REASONS), unless one is."""
     if zstate[Z_STOP] == 0.0:
         zstate[Z_STOP], zstate[Z_REASON] = 1.0, reason
         zstate[Z_STOPS] += 1.0
@@ -228,7 +229,7 @@ def count_limits(params, zstate, active):
         if active & (1 << k):
             zstate[Z_HELD + k] += 1.0
             if zstate[Z_HELD + k] > params[P_TRIP]:
-                _latch(zstate, 2.0 + k)
+                latch(zstate, 2.0 + k)
         else:
             zstate[Z_HELD + k] = max(0.0, zstate[Z_HELD + k] - LEAK)
 
@@ -240,10 +241,10 @@ def safe_stop(params, zstate, q, dq, g):
     sends `stop_torque`."""
     for k in range(NQ):
         if not (math.isfinite(q[k]) and math.isfinite(dq[k])):
-            _latch(zstate, float(REASON_NON_FINITE))
+            latch(zstate, float(REASON_NON_FINITE))
             break
         if abs(dq[k]) > OVERSPEED * params[P_DQMAX + k]:
-            _latch(zstate, float(REASON_OVERSPEED))
+            latch(zstate, float(REASON_OVERSPEED))
     return zstate[Z_STOP] > 0.0
 
 

@@ -36,7 +36,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..rig.scene import ConfigError
-from .log import ROW_WIDTH, Log, csv_header, split_rows
+from .log import ROW_WIDTH, csv_header, split_rows
 from .record_check import (
     FRAME_COLUMNS,
     MAX_LOG_ROWS,
@@ -51,63 +51,13 @@ from .record_check import (
 )
 from .scenario import Scenario
 
-__all__ = ["FRAME_COLUMNS", "RECORD_VERSION", "Record", "RecordStream", "Recording",
-           "load_record", "record_meta", "save_record", "write_record"]
+__all__ = ["FRAME_COLUMNS", "RECORD_VERSION", "Record", "RecordStream", "load_record",
+           "record_meta", "save_record", "write_record"]
 
 FILES = ("log.npz", "log.csv", "events.json", "frames.csv")
 STREAM_DIR = "stream"
 STREAM_LOG, STREAM_EVENTS, STREAM_FRAMES = "log.f64", "events.jsonl", "frames.f64"
-RECORD_CHUNK_S = 60.0  # [s] a page record's log grows by this much at a time
 _F64 = np.dtype("<f8")
-
-
-class Recording:
-    """The loop's side of a record (a mixin of `sim.loop.Loop`): the events it notes and
-    recording on demand (the page's record button; headless runs always log)."""
-
-    def note(self, kind: str, **data) -> None:
-        """Record an event `kind` with its data, at the plant's time and tick (only while
-        logging: a page left unrecorded for hours keeps no events)."""
-        if getattr(self, "log", None) is None:
-            return
-        plant = getattr(self, "plant", None)
-        t = float(plant.data.time) if plant is not None else 0.0
-        self.events.append({"t": t, "tick": getattr(self, "steps", 0), "kind": kind, **data})
-
-    # -- recording (the page's record button; headless runs always log) -------------------
-    def start_recording(self) -> None:
-        """From the next tick, log every tick and keep the events and frames afresh (a
-        reset while recording does not clear the log: the record goes on)."""
-        self.log = Log(int(round(RECORD_CHUNK_S / self.dt)))
-        self.events, self.frames = [], []
-        self.recording = True
-        self._drained = (0, 0, 0)  # log rows, events, frames handed to drain_recording
-        self.note("law", law=self.law_name)
-        self.note("gains", **self.gains.as_dict())
-        self.note("start", f_d=self.f_d, pixel=self.p_d_fixed.tolist(),
-                  ellipse=None if self.ellipse is None else self._ellipse_dict(self.ellipse))
-
-    def stop_recording(self) -> tuple[Log, list, list]:
-        """Stop logging; returns what was recorded (the log, the events, the frames)."""
-        log, events, frames = self.log, self.events, self.frames
-        self.log, self.recording = None, False
-        self.events, self.frames = [], []
-        return log, events, frames
-
-    def drain_recording(self) -> tuple[np.ndarray, list, list]:
-        """The log rows (a copy), events and frames recorded since the last drain, for a
-        writer that streams the record to disk (nothing before the first logged tick)."""
-        log = self.log
-        if not self.recording or log is None or log.n == 0:
-            return np.empty((0, ROW_WIDTH)), [], []
-        n_rows, n_events, n_frames = self._drained
-        self._drained = (log.n, len(self.events), len(self.frames))
-        return log.rows_since(n_rows), self.events[n_events:], self.frames[n_frames:]
-
-    @staticmethod
-    def _ellipse_dict(e) -> dict:
-        return dict(p1=list(e.ellipse_p1), p2=list(e.ellipse_p2), omega=e.ellipse_omega,
-                    minor_px=e.ellipse_minor_px, start=e.start)
 
 
 def save_record(loop, out: str | pathlib.Path, metrics: dict | None = None,

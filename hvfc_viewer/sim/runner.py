@@ -120,7 +120,7 @@ def run(scenario: Scenario, vision: str = "render", law: str | None = None,
         import dataclasses
 
         scenario = dataclasses.replace(scenario, duration=float(duration))
-    loop = Loop(scenario, vision=vision, law=law, readout=readout)
+    loop = Loop.from_scenario(scenario, vision=vision, law=law, readout=readout)
     steps = int(round(scenario.duration / loop.dt))
     try:
         if vision == "render":  # set-up, like building the model: the renderers' GL contexts

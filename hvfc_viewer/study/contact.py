@@ -230,7 +230,7 @@ def run_variant(variant: Variant, duration: float = 15.0) -> dict:
         overrides["force.direction"] = [float(-c) for c in normal]  # F_e pushes along -n
     sc = case1_scenario(overrides, duration)
     with contact_impedance(variant.impedance):
-        loop = Loop(sc, vision="project", law=variant.law)
+        loop = Loop.from_scenario(sc, vision="project", law=variant.law)
     try:
         if variant.setup is not None:
             variant.setup(loop)

@@ -40,19 +40,13 @@ class _Snapshot:
 
     def __init__(self, loop: Loop) -> None:
         self.data = copy.copy(loop.plant.data)
-        self.last = loop.guard.last.copy()
-        self.fstate, self.zstate = loop._fstate.copy(), loop._zstate.copy()
-        self.stream = copy.deepcopy(loop.stream)
-        self.p_last = None if loop._p_last is None else loop._p_last.copy()
-        self.frame_index = loop._last_frame_index
+        self.controller = loop.controller.save_state()
+        self.sensing = loop.sensing.save_state()
 
     def restore(self, loop: Loop) -> None:
         mujoco.mj_copyData(loop.plant.data, loop.plant.model, self.data)  # keeps the views
-        loop.guard.last[:] = self.last
-        loop._fstate[:], loop._zstate[:] = self.fstate, self.zstate
-        loop.stream = copy.deepcopy(self.stream)
-        loop._p_last = None if self.p_last is None else self.p_last.copy()
-        loop._last_frame_index = self.frame_index
+        loop.controller.restore_state(self.controller)
+        loop.sensing.restore_state(self.sensing)
 
 
 def _set_state(loop: Loop, base: _Snapshot, z: np.ndarray) -> None:
@@ -98,7 +92,7 @@ def linearise(loop: Loop, settle_s: float = 10.0, ticks: int = 100,
         raise ValueError(f"ticks: {ticks} ticks hold {frames:g} camera frames, not a whole "
                          "number")
     base, z0 = settle(loop, settle_s, ticks)
-    if not (loop._fstate[0] == 1.0 and loop._zstate[0] == 0.0):
+    if not (loop.controller.in_contact and not loop.controller.stopped):
         raise RuntimeError("not a contact equilibrium: out of contact or safe-stopped")
     _set_state(loop, base, z0)
     residual = float(np.linalg.norm(_run(loop, ticks) - z0))

@@ -1,0 +1,156 @@
+"""The loop's sensing: what the controller measures of the plant each tick.
+
+    plant --wrist F/T, tau_e--> sensor models (noise, filter, observer) --> F_e, tau_e
+    plant --camera image @ fps--> vision (faults: occlusion; latency) --> the marker's pixel
+
+One job: measurements from the plant and its camera, with the sensors' and the camera's
+imperfections, never the simulator's truth (the loop logs that beside them).
+"""
+
+from __future__ import annotations
+
+import copy
+
+import numpy as np
+
+from ..rig.camera import PinholeCamera
+from ..rig.plant import Plant
+from ..rig.robot import MARKER_RADIUS
+from ..rig.sensors import ForceSensor, LowPass, MomentumObserver
+from ..rig.vision import (
+    NOT_FOUND,
+    CameraStream,
+    Detection,
+    Frame,
+    detect_in_window,
+    detect_marker,
+    search_window,
+)
+from .faults import occluded, paint_occluder
+from .scenario import Scenario
+
+VISION_MODES = ("render", "project")
+READOUTS = ("full", "window")  # rendered vision: the whole frame, or a window around the
+WINDOW_PX = 81  # last detection (rig/readout.py), this wide and high
+
+
+class Sensing:
+    """The F/T sensor and tau_e models, and the camera's vision of the marker."""
+
+    def __init__(self, scenario: Scenario, plant: Plant, camera: PinholeCamera, dt: float,
+                 vision: str = "render", readout: str = "full") -> None:
+        if vision not in VISION_MODES:
+            raise ValueError(f"vision: expected one of {VISION_MODES}, got {vision!r}")
+        if readout not in READOUTS:
+            raise ValueError(f"readout: expected one of {READOUTS}, got {readout!r}")
+        self.scenario, self.plant, self.camera = scenario, plant, camera
+        self.vision, self.readout = vision, readout
+        sensors = scenario.sensors
+        self.force_sensor = (None if sensors.ideal_force
+                             else ForceSensor(sensors, dt, seed=scenario.seed))
+        self.observer = (MomentumObserver(sensors.observer_gain, dt)
+                         if sensors.tau_e == "observer" else None)
+        self.tau_e_filter = (LowPass(7, sensors.tau_e_filter_hz, dt)
+                             if sensors.tau_e_filter_hz > 0.0 else None)
+        self.marker_hidden = False  # the page's occlusion toggle (kept across resets)
+        self.frames: list[tuple] | None = None  # each frame, while a record keeps them
+        self.reset()
+
+    def reset(self) -> None:
+        self.stream = CameraStream(self.scenario.scene.camera, seed=self.scenario.seed)
+        self.p_last: np.ndarray | None = None  # the latest detection [px]
+        self.marker_lost_frames = 0
+        self._last_frame_index = -1
+        for part in (self.force_sensor, self.observer, self.tau_e_filter):
+            if part is not None:
+                part.reset()
+
+    def save_state(self) -> tuple:
+        """Copies of the vision's state (a study that replays ticks)."""
+        return (copy.deepcopy(self.stream), None if self.p_last is None else self.p_last.copy(),
+                self._last_frame_index)
+
+    def restore_state(self, saved: tuple) -> None:
+        stream, p_last, index = saved
+        self.stream = copy.deepcopy(stream)
+        self.p_last = None if p_last is None else p_last.copy()
+        self._last_frame_index = index
+
+    # -- forces --------------------------------------------------------------------------
+    def forces(self, terms, dq: np.ndarray, tau_last: np.ndarray):
+        """(F_true, F_e, tau_true, tau_e): the contact force [N] and the external torque
+        [N m], as the simulator has them and as the controller measures them (`terms`, the
+        model at this tick, feed the momentum observer; `tau_last` the torque it sent)."""
+        plant = self.plant
+        F_true = plant.wrist_force()
+        F_e = F_true if self.force_sensor is None else self.force_sensor.read(F_true)
+        tau_true = plant.external_torque()
+        tau_e = tau_true if self.observer is None else self.observer.update(
+            terms.M, terms.C, terms.g, dq, tau_last)
+        if self.tau_e_filter is not None:
+            tau_e = self.tau_e_filter(tau_e)
+        return F_true, F_e, tau_true, tau_e
+
+    # -- vision --------------------------------------------------------------------------
+    def look(self, t: float, p_true: np.ndarray) -> tuple[Frame | None, np.ndarray | None,
+                                                          bool, bool]:
+        """(the latest delivered frame, its detection [px] or None, whether it shows the
+        marker, whether this is the first sight) at time t; `p_true` the tip's true pixel
+        (the projected vision's, and where an occluder is painted)."""
+        if self.stream.due(t):
+            sc = self.scenario
+            hidden = self.marker_hidden or (sc.occlusions and occluded(sc.occlusions, t))
+            if self.vision == "render":
+                det = self._detect_rendered(p_true if hidden else None)
+            else:
+                det = NOT_FOUND if hidden else Detection(True, p_true.copy())
+            frame_ = self.stream.submit(t, det)
+            if self.frames is not None:
+                px = frame_.detection.pixel
+                self.frames.append((frame_.index, frame_.t_exposure, frame_.t_delivery,
+                                    frame_.detection.found,
+                                    *(px if px is not None else (np.nan, np.nan))))
+        frame = self.stream.latest(t)
+        p_meas, seen, first = None, False, False
+        if frame is not None:
+            if frame.detection.found:
+                p_meas, seen = frame.detection.pixel, True
+                first = self.p_last is None
+                self.p_last = p_meas
+            elif frame.index != self._last_frame_index:
+                self.marker_lost_frames += 1
+            self._last_frame_index = frame.index
+        return frame, p_meas, seen, first
+
+    def _detect_rendered(self, occluded_at: np.ndarray | None) -> Detection:
+        """The marker in the rendered camera image. With the window readout, only the window
+        around the last detection is rendered; the full frame only when the marker is not
+        wholly inside it. Either way the search starts around the last detection.
+        `occluded_at`: the marker's true pixel, painted over first (a fault). The occluder
+        covers the marker wholly, so an occluded frame holds no marker outside the window
+        either: no full frame is rendered to learn what is known."""
+        W, H = self.camera.width, self.camera.height
+        radius = self._marker_radius_px() if occluded_at is not None else 0.0
+        near = self.p_last
+        plant = self.plant
+        if self.readout == "window" and near is not None:
+            window = search_window(near, W, H, WINDOW_PX)
+            if window is not None:
+                x0, y0, size = window
+                img = plant.render_window(x0, y0, size)
+                if occluded_at is not None:
+                    img = paint_occluder(img, occluded_at, radius, x0, y0)
+                det = detect_in_window(img, x0, y0, W, H)
+                if det is not None:
+                    return det
+                if occluded_at is not None:
+                    return NOT_FOUND
+                near = None  # not in the window: search the whole frame
+        img = plant.render()
+        if occluded_at is not None:
+            img = plant.last_image = paint_occluder(img, occluded_at, radius)
+        return detect_marker(img, near=near)
+
+    def _marker_radius_px(self) -> float:
+        x = self.plant.tool_position()
+        return float(self.camera.K[1, 1] * MARKER_RADIUS / self.camera.depth(x))
