@@ -39,11 +39,15 @@ second, chromium took 1.12-1.14 cores and showed 7.1-9.1 camera images a second;
 views.py, where the unpaced page needed two; README). `window.__hvfcNativeRaf` is the
 browser's own `requestAnimationFrame`, for a probe that counts the browser's frames
 (tests/page_probe.py).
+
+The same servers decode every message a browser sends through the pages' input funnel
+(inputs.py) before viser handles it.
 """
 
 from __future__ import annotations
 
 import atexit
+import logging
 import pathlib
 import shutil
 import tempfile
@@ -188,6 +192,21 @@ def client_root() -> pathlib.Path | None:
         return root
 
 
+class _AbortedHandshakes(logging.Filter):
+    """A connection closed before its HTTP request ends is the client's doing, not an error
+    of the server: websockets logs it with a traceback, which viser hides only once its
+    first page has been asked for; hidden from the start here (as viser does)."""
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        return record.getMessage() != "opening handshake failed"
+
+
+def _quiet_aborted_handshakes() -> None:
+    websockets_log = logging.getLogger("websockets.server")
+    if not any(isinstance(f, _AbortedHandshakes) for f in websockets_log.filters):
+        websockets_log.addFilter(_AbortedHandshakes())
+
+
 def viser_server(host: str, port: int, inputs: InputFunnel | None = None) -> viser.ViserServer:
     """A `viser.ViserServer` whose page is viser's own with HEAD_JS run first, and whose
     every incoming message passes `inputs` (a new funnel if None; `inputs.server` is
@@ -201,6 +220,7 @@ def viser_server(host: str, port: int, inputs: InputFunnel | None = None) -> vis
     funnel and hands a refused one to the funnel instead of viser's handlers."""
     root = client_root()
     inputs = InputFunnel() if inputs is None else inputs
+    _quiet_aborted_handshakes()
     with _patch_lock:  # (another thread's server may be building: its swap is undone first)
         stock = viser.infra.WebsockServer
 
