@@ -208,16 +208,27 @@ def _scenarios(_args: argparse.Namespace) -> int:
     return 0
 
 
-def build_parser() -> argparse.ArgumentParser:
-    from .control.layout import LAW_NAMES
+def _law(name: str) -> str:
+    """--law: a law that resolves (control/laws.py), else the reason."""
+    from .control.api import LawError
+    from .control.laws import resolve_law
 
+    try:
+        resolve_law(name)
+    except LawError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+    return name
+
+
+def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="hvfc", description=__doc__.splitlines()[0])
     ap.add_argument("--version", action="version", version=f"%(prog)s {_version()}")
     sub = ap.add_subparsers(dest="command", required=True)
     r = sub.add_parser("run", help="run a scenario headless, as fast as possible")
     r.add_argument("scenario", help="a shipped scenario's name (hvfc scenarios) or a TOML file")
-    r.add_argument("--law", choices=LAW_NAMES, default=None,
-                   help="override the scenario's controller.law")
+    r.add_argument("--law", type=_law, default=None,
+                   help="override the scenario's controller.law: hvfc, pvfc, extended, or "
+                        "your own law as package.module:Class or path/to/file.py:Class")
     r.add_argument("--vision", choices=("render", "project"), default="render",
                    help="render: OpenCV on the rendered image; project: exact projection")
     r.add_argument("--readout", choices=("window", "full"), default="window",

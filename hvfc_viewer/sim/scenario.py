@@ -15,8 +15,10 @@ from dataclasses import dataclass, field
 import numpy as np
 import tomllib
 
+from ..control.api import LawError
 from ..control.extended import ExtendedGains
-from ..control.law import F_D_RANGE, LAW_NAMES, PAPER_GAINS, Gains
+from ..control.law import F_D_RANGE, PAPER_GAINS, Gains
+from ..control.laws import resolve_law
 from ..control.safety import SafetyConfig
 from ..paths import SCENARIOS_DIR
 from ..rig.plant import DISTURBANCE_MAX_N
@@ -189,8 +191,12 @@ def force_set_point(key: str, value) -> float:
 
 
 def _law(value) -> str:
-    if value not in LAW_NAMES:
-        raise ConfigError(f"controller.law: expected one of {LAW_NAMES}, got {value!r}")
+    """A built-in law's name or a user's law ("package.module:Class", control/laws.py),
+    resolved here so that a law that does not load is refused when the file is read."""
+    try:
+        resolve_law(value)
+    except LawError as exc:
+        raise ConfigError(f"controller.{exc}") from None
     return value
 
 
