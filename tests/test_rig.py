@@ -306,6 +306,31 @@ def test_window_readout_is_the_full_frames_window(plant, corner):
             plant.render_window(*bad, s)
 
 
+def test_the_window_draws_only_what_it_sees(plant):
+    """The window renderer leaves out the geoms whose bounds project outside the window;
+    its pixels are those of the same window drawn with every geom, exactly, at the tip, in
+    the corners and with the arm moved."""
+    plant.reset()
+    W, H, s = 640, 480, 81
+    tip = detect_marker(plant.render()).pixel
+    plant.render_window(0, 0, s)
+    renderer = plant._window_renderer
+    try:
+        for q_shift in (0.0, 0.3):
+            plant.data.qpos[:7] += q_shift
+            for x0, y0 in ((int(tip[0]) - 40, int(tip[1]) - 40), (0, 0), (W - s, H - s),
+                           (W // 2, 0)):
+                renderer.cull = False
+                every = plant.render_window(x0, y0, s)
+                renderer.cull = True
+                culled = plant.render_window(x0, y0, s)
+                np.testing.assert_array_equal(culled, every)
+                assert renderer.culled > 0
+    finally:
+        renderer.cull = True
+        plant.reset()
+
+
 @pytest.mark.parametrize("scale", [1, 2])
 def test_depth_render_matches_the_camera_models_geometry(plant, robot, scale):
     """The depth image (what the camera view composites the 3D overlays against) holds each
