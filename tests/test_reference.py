@@ -1,10 +1,23 @@
 """The compiled law held to the readable one (control/reference.py), as Pinocchio holds one
 algorithm to another: on random states, on the fixed states of tests/data, and on the
-ticks of logged runs."""
+ticks of logged runs; and the three built-in laws' torques on short runs held to the ones
+recorded in tests/data/law_torques_runs.npz.
+
+That file was written by this module on the code before the controller's records were
+named (commit ad9f088), with
+
+    .venv/bin/python tests/test_reference.py --write
+
+for each of hvfc, pvfc and extended on the default and case1_ellipse scenarios, vision
+"project": 1.0 s (the touch-down included: contact at 0.58 s and 0.71 s) of `tau_cmd`
+(the law's torque) and `tau` (the torque sent) per tick, under the keys
+"<scenario>/<law>/tau_cmd" and "<scenario>/<law>/tau".
+"""
 
 import dataclasses
 import json
 import pathlib
+import sys
 import types
 
 import numpy as np
@@ -18,6 +31,9 @@ from hvfc_viewer.sim.scenario import load_scenario
 
 REL_TOL = 1e-12  # the compiled law against the reference: max |difference| / max |tau|
 PAPER_TORQUES = pathlib.Path(__file__).parent / "data" / "paper_law_torques.json"
+RUN_TORQUES = pathlib.Path(__file__).parent / "data" / "law_torques_runs.npz"
+RUN_SCENARIOS, RUN_LAWS = ("default", "case1_ellipse"), ("hvfc", "pvfc", "extended")
+RUN_SECONDS = 1.0
 LAWS = {"hvfc": (hvfc, reference.hvfc), "pvfc": (pvfc, reference.pvfc)}
 
 
@@ -111,3 +127,30 @@ def test_remark_2s_direction_matches_the_compiled_one():
         np.testing.assert_allclose(reference.desired_force(F_e, zeta, 8.0),
                                    desired_force(F_e, zeta, 8.0), rtol=1e-14, atol=1e-14)
 
+
+
+def logged_torques(scenario: str, law: str) -> dict[str, np.ndarray]:
+    """`tau_cmd` and `tau` of every tick of RUN_SECONDS of the scenario under the law."""
+    sc = dataclasses.replace(load_scenario(scenario), duration=RUN_SECONDS)
+    loop = Loop.from_scenario(sc, vision="project", law=law)
+    for _ in range(int(round(sc.duration / loop.dt))):
+        loop.tick()
+    a = loop.log.arrays()
+    return {"tau_cmd": a["tau_cmd"].copy(), "tau": a["tau"].copy()}
+
+
+@pytest.mark.parametrize("scenario", RUN_SCENARIOS)
+@pytest.mark.parametrize("law", RUN_LAWS)
+def test_the_laws_torques_on_logged_runs_are_the_recorded_ones(scenario, law):
+    recorded = np.load(RUN_TORQUES)
+    for key, values in logged_torques(scenario, law).items():
+        before = recorded[f"{scenario}/{law}/{key}"]
+        assert values.shape == before.shape == (1000, 7)
+        assert relative_error(values, before) <= REL_TOL, f"{scenario}/{law}/{key}"
+
+
+if __name__ == "__main__" and sys.argv[1:] == ["--write"]:
+    arrays = {f"{s}/{law}/{k}": v for s in RUN_SCENARIOS for law in RUN_LAWS
+              for k, v in logged_torques(s, law).items()}
+    np.savez_compressed(RUN_TORQUES, **arrays)
+    print(f"wrote {RUN_TORQUES} ({len(arrays)} arrays)")
