@@ -39,7 +39,10 @@ class WindowRenderer:
                  cull: bool = True) -> None:
         if not 1 <= size <= min(width, height):
             raise ValueError(f"window size {size} must be in [1, {min(width, height)}]")
-        self.model, self.width, self.height, self.size = model, width, height, size
+        # A copy of its own: culling changes its geom groups for a moment, which no other
+        # user of the model (another renderer, a ray cast on another thread) may see.
+        self.model = copy.copy(model)
+        self.width, self.height, self.size = width, height, size
         self.cull = cull
         self._option = mujoco.MjvOption()  # the caller's, and the culled geoms' group hidden
         self._option.flags[:] = option.flags
@@ -59,7 +62,7 @@ class WindowRenderer:
         # MuJoCo's offscreen framebuffer is the model's offwidth x offheight (the full
         # image): made `size` x `size`, llvmpipe shades the window's pixels only, not all
         # of the shifted viewport that falls inside the full image's framebuffer.
-        small = copy.copy(model)  # (the model itself is left as it is)
+        small = copy.copy(model)
         small.vis.global_.offwidth = small.vis.global_.offheight = size
         self._context = mujoco.MjrContext(small, mujoco.mjtFontScale.mjFONTSCALE_100.value)
         mujoco.mjr_setBuffer(mujoco.mjtFramebuffer.mjFB_OFFSCREEN.value, self._context)
