@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import collections
 
-import cv2
 import numpy as np
 import viser
 
@@ -18,11 +17,10 @@ from ..rig.camera import PinholeCamera
 from ..rig.plant import Plant
 from ..rig.scene import SurfaceConfig
 from ..sim.scenario import Scenario
+from ..study.marks import PATH_SECONDS, draw_overlays
 from .picture_overlays import PUSH_ARROW_SCALE, draw_scene_overlays
 from .realtime import Published
 from .scene_nodes import Overlays, add_robot, add_stage, pose_robot
-
-PATH_SECONDS = 3.0  # [s] of the tip's pixel path drawn on the camera image
 
 
 def surface_hit(surface: SurfaceConfig, origin, direction,
@@ -48,29 +46,6 @@ def surface_hit(surface: SurfaceConfig, origin, direction,
     if abs(x) > 0.5 * surface.size[0] or abs(y) > 0.5 * surface.size[1]:
         return None, "the click is not on the surface"
     return hit, ""
-
-
-def draw_overlays(image: np.ndarray, p_meas, p_d, path, scale: int = 1) -> np.ndarray:
-    """The camera frame with the detected marker, the target and the recent pixel path
-    (pixels of the camera's full resolution), drawn into `image` at 1/`scale` of it (the
-    marks' sizes scaled alike, to look the same once the image is drawn at one size)."""
-    out = image.copy()
-
-    def at(p) -> np.ndarray:  # cv2's 2 bits of sub-pixel precision, in the image's pixels
-        return np.round(((np.asarray(p, float) + 0.5) / scale - 0.5) * 4).astype(np.int32)
-
-    if len(path) > 1:
-        cv2.polylines(out, [at(path).reshape(-1, 1, 2)], False, (0, 200, 255), 1,
-                      cv2.LINE_AA, shift=2)
-    u, v = (int(c) for c in at(p_d))
-    arm = int(round(28 / scale))
-    for du, dv in ((1, 1), (1, -1)):
-        cv2.line(out, (u - arm * du, v - arm * dv), (u + arm * du, v + arm * dv), (255, 230, 0),
-                 max(1, 2 // scale), cv2.LINE_AA, shift=2)
-    if p_meas is not None:
-        u, v = (int(c) for c in at(p_meas))
-        cv2.circle(out, (u, v), int(round(40 / scale)), (40, 255, 40), 1, cv2.LINE_AA, shift=2)
-    return out
 
 
 class SceneMirror:
