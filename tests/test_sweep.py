@@ -20,6 +20,7 @@ from conftest import require_extra
 from hvfc_viewer import cli
 from hvfc_viewer.rig.scene import ConfigError
 from hvfc_viewer.study import sweep
+from hvfc_viewer.study.sight import SIGHT_COLUMNS
 from hvfc_viewer.study.sweep import (
     ResultsFile,
     is_timing_column,
@@ -163,7 +164,8 @@ def test_base_is_relative_to_the_spec_or_a_shipped_name(tmp_path):
     spec = load_spec(write(tmp_path / "sub", 'base = "mine.toml"\nlaws = ["pvfc"]\n'))
     assert spec.base == tmp_path / "sub" / "mine.toml" and len(spec.cases) == 1
     assert spec.cases[0].doc == {"duration": 3.0} and spec.laws == ("pvfc",)
-    assert set(shipped_sweeps()) == {"slopes", "gains", "friction", "grazing"}
+    assert set(shipped_sweeps()) == {"slopes", "gains", "friction", "grazing", "case1_map",
+                                     "case1_map_shipped"}
 
 
 def test_the_shipped_sweeps_load_by_name_and_cover_what_they_say():
@@ -314,7 +316,8 @@ def test_process_engine_writes_a_row_per_case_and_law_with_every_metric(process_
     direct = run(scenario_from_dict(case.doc), vision="project", law="pvfc")
     metric_columns = [k for k in direct if k != "law"]
     assert list(rows[0]) == ["case", "case_id", "law", "force.f_d", "surface.friction",
-                             *metric_columns, "success", "refused", "error", "wall_s", "cpu_s"]
+                             *SIGHT_COLUMNS, *metric_columns, "success", "refused", "error",
+                             "wall_s", "cpu_s"]
     assert [(r["case"], r["law"]) for r in rows] == [
         (str(i), law) for i in range(4) for law in ("hvfc", "pvfc")]
     assert [r["case_id"] for r in rows[::2]] == [c.case_id for c in spec.cases]
@@ -323,8 +326,8 @@ def test_process_engine_writes_a_row_per_case_and_law_with_every_metric(process_
     # The row is the run's metrics: the same run made here gives the same numbers.
     row = rows[7]
     for k in metric_columns:
-        if not is_timing_column(k):
-            assert row[k] == str(direct[k]), k
+        if not is_timing_column(k):  # (None is written as an empty cell)
+            assert row[k] == ("" if direct[k] is None else str(direct[k])), k
     assert row["success"] == str(succeeded(direct)) and row["error"] == ""
     assert all(int(r["steps"]) == 2000 and r["vision"] == "project" for r in rows)
     assert {p.name for p in result.figures} == {"stability_map.png", "success_hvfc.png",
@@ -434,3 +437,65 @@ def test_the_summary_gives_the_touch_down_peak_by_the_surfaces_tilt():
     assert "| hvfc | 2, 9.2 | 1, 29.4 |" in lines
     assert "| extended | 1, 9.4 | 1, 29.6 |" in lines
     assert _touch_down(SimpleNamespace(laws=["hvfc"]), rows[:1]) == []  # one tilt: no table
+
+
+# -- the view from a case's scene -----------------------------------------------------------
+def test_each_row_carries_the_cameras_elevation_and_zeta_dot_n_from_its_scene(tmp_path):
+    """The grazing sweep's cameras: their elevation as the spec's comment gives it, and
+    min |zeta . n| over the target pixel ~ sin(elevation) over its horizontal surface (the
+    pixel is 25 px beside the look-at point's); on every row, refused ones too."""
+    grazing = load_spec("grazing")
+    specs = sweep.case_specs(grazing)
+    views = [s["sight"] for s in specs if s["law"] == "hvfc"]
+    elevations = [v["camera_elevation_deg"] for v in views]
+    np.testing.assert_allclose(elevations, [45, 30, 20, 15, 10, 7, 5, 3, 2, 1.5, 1, 0.7, 0.5,
+                                            0.3], atol=0.05)
+    for v in views:
+        assert v["zeta_dot_n_min_scene"] == v["zeta_dot_n_max_scene"]  # one pixel
+        assert v["zeta_dot_n_min_scene"] == pytest.approx(
+            np.sin(np.radians(v["camera_elevation_deg"])), abs=0.02)
+    row = sweep.case_row(specs[0])
+    assert list(row)[-3:] == list(SIGHT_COLUMNS) and row["law"] == "hvfc"
+    # a refused case's row has them too (computed from the scene, not a run)
+    text = ('base = "default"\nlaws = ["hvfc"]\nduration = 0.5\n[grid]\n'
+            '"surface.rpy_deg.1" = [0.0, 45.0]\n')
+    spec = load_spec(write(tmp_path, text))
+    refused = sweep.refused_rows(spec)
+    assert len(refused) == 1 and 0.0 < refused[0]["zeta_dot_n_min_scene"] < 1.0
+
+
+def test_the_summary_counts_by_elevation_and_zeta_dot_n_not_by_vector_elements(tmp_path):
+    """A sweep over camera.position: summary.md counts the successes by the camera's
+    elevation and by min |zeta . n|, not by camera.position.0, .1, .2 one by one; a text
+    grid key (sensors.tau_e) is counted by its values."""
+    from hvfc_viewer.study.sweep_figures import write_summary
+
+    spec = load_spec(write(tmp_path, """
+base = "default"
+laws = ["hvfc", "pvfc"]
+duration = 1.0
+[set]
+"camera.look_at" = [0.583, 0.162, 0.269]
+"surface.point" = [0.583, 0.162, 0.257]
+"surface.rpy_deg" = [0.0, 0.0, 0.0]
+"target.pixel" = [345.0, 239.5]
+[grid]
+"sensors.tau_e" = ["exact", "observer"]
+"camera.position" = [[1.4549, 0.6528, 1.2696], [1.6509, 0.7631, 0.9765]]
+"""))
+    rows = []
+    for s in sweep.case_specs(spec):
+        ok = s["law"] == "hvfc" or s["sight"]["camera_elevation_deg"] > 40
+        rows.append({**sweep.case_row(s), "success": str(ok), "refused": "", "error": "",
+                     "pixel_error_final_px": "0.1", "force_error_final_N": "0.1",
+                     "force_max_N": "8.0", "diverged": "False"})
+    write_summary(spec, rows, tmp_path, [], ran=0, wall_s=0.0, engine="test")
+    text = (tmp_path / "summary.md").read_text()
+    assert "camera.position.0" not in text and "camera.position.2" not in text
+    assert "Successful cases by camera elevation over the horizontal [deg]" in text
+    assert "| 45 | 2/2 | 2/2 |" in text and "| 30 | 2/2 | 0/2 |" in text
+    assert "Successful cases by min |ζ·n| over the target pixels [-]" in text
+    # sin(45 deg) and sin(30 deg), the pixel 25 px beside the look-at point's
+    assert "| 0.7064 | 2/2 | 2/2 |" in text and "| 0.4995 | 2/2 | 0/2 |" in text
+    assert "| camera elevation over the horizontal [deg] | 30 .. 45 | 45 .. 45 |" in text
+    assert "Successful cases by sensors.tau_e" in text and "| observer | 2/2 | 1/2 |" in text

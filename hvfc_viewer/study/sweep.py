@@ -1,9 +1,12 @@
 """Sweeps: many headless runs of one spec (sweep_spec.py), on a process pool or on Ray.
 
-Both engines submit the same pure function, `run_case(case_spec) -> row`, one task per
-case and law; rows are appended to DIR/results.csv as they finish, and the file is
-rewritten in case order (then law order) at the end, so its order never depends on which
-run finished first. `--resume` skips the (case, law) pairs already in the file.
+Both engines submit the same pure function, `run_case(case_spec) -> row` (or another
+top-level function of the same shape, `run_sweep(run=...)`), one task per case and law.
+Every row carries the case's view from its scene (`sight.SIGHT_COLUMNS`: the camera's
+elevation, min |zeta . n| over its target pixels) after its parameters. Rows are appended
+to DIR/results.csv as they finish, and the file is rewritten in case order (then law
+order) at the end, so its order never depends on which run finished first. `--resume`
+skips the (case, law) pairs already in the file.
 """
 
 from __future__ import annotations
@@ -17,11 +20,13 @@ import time
 from collections.abc import Callable, Iterable
 
 from ..rig.scene import ConfigError
-from .sweep_spec import SweepSpec, succeeded
+from .sight import SIGHT_COLUMNS, sight
+from .sweep_spec import Case, SweepSpec, succeeded
 
 ENGINES = ("process", "ray")
 RAY_OBJECT_STORE_BYTES = 100 * 1024**2  # a local Ray's object store: rows are small
-HEAD = ("case", "case_id", "law")  # results.csv's first columns, then the case's parameters,
+HEAD = ("case", "case_id", "law")  # results.csv's first columns, then the case's parameters
+# and its sight (SIGHT_COLUMNS),
 TAIL = ("success", "refused", "error", "wall_s", "cpu_s")  # then the metrics, then these
 RESULTS = "results.csv"
 
@@ -32,20 +37,38 @@ def is_timing_column(name: str) -> bool:
     return name == "real_time_factor" or name.endswith("_s")
 
 
+def case_sight(case: Case) -> dict:
+    """The case's view from its scene (`sight.sight`): its SIGHT_COLUMNS."""
+    from ..sim.scenario import scenario_from_dict
+
+    return sight(scenario_from_dict(case.doc))
+
+
 def case_specs(spec: SweepSpec) -> list[dict]:
     """One plain dict per run (case x law) of the cases the rig does not refuse, in case
     order then law order: what `run_case` needs, picklable for any engine."""
-    return [{"case": c.index, "case_id": c.case_id, "law": law, "vision": spec.vision,
-             "params": c.params, "doc": c.doc}
-            for c in spec.cases if not c.refused for law in spec.laws]
+    specs = []
+    for c in spec.cases:
+        if c.refused:
+            continue
+        view = case_sight(c)
+        specs += [{"case": c.index, "case_id": c.case_id, "law": law, "vision": spec.vision,
+                   "params": c.params, "sight": view, "doc": c.doc} for law in spec.laws]
+    return specs
 
 
 def refused_rows(spec: SweepSpec) -> list[dict]:
     """The results.csv rows of the cases the rig refuses at their start (never run): no
     metrics, `refused` = the rig's reason."""
-    return [{"case": c.index, "case_id": c.case_id, "law": law, **c.params, "success": False,
-             "refused": c.refused, "error": ""}
+    return [{"case": c.index, "case_id": c.case_id, "law": law, **c.params, **case_sight(c),
+             "success": False, "refused": c.refused, "error": ""}
             for c in spec.cases if c.refused for law in spec.laws]
+
+
+def case_row(case_spec: dict) -> dict:
+    """A row's first columns: case, case_id, law, the parameters and the sight."""
+    return {"case": case_spec["case"], "case_id": case_spec["case_id"],
+            "law": case_spec["law"], **case_spec["params"], **case_spec.get("sight", {})}
 
 
 def run_case(case_spec: dict) -> dict:
@@ -58,8 +81,7 @@ def run_case(case_spec: dict) -> dict:
     from ..sim.scenario import scenario_from_dict
 
     t0, cpu0 = time.perf_counter(), time.process_time()
-    row = {"case": case_spec["case"], "case_id": case_spec["case_id"], "law": case_spec["law"],
-           **case_spec["params"]}
+    row = case_row(case_spec)
     try:
         metrics = run(scenario_from_dict(case_spec["doc"]), vision=case_spec["vision"],
                       law=case_spec["law"])
@@ -74,7 +96,8 @@ def run_case(case_spec: dict) -> dict:
 
 
 # -- engines ------------------------------------------------------------------------------
-def _run_process(specs: list[dict], workers: int, on_row: Callable[[dict], None]) -> None:
+def _run_process(specs: list[dict], workers: int, on_row: Callable[[dict], None],
+                 run: Callable[[dict], dict] = run_case) -> None:
     """concurrent.futures: `workers` spawned processes (no fork of a process that may hold
     threads or a GL context)."""
     import multiprocessing
@@ -83,7 +106,7 @@ def _run_process(specs: list[dict], workers: int, on_row: Callable[[dict], None]
     pool = ProcessPoolExecutor(max_workers=workers,
                                mp_context=multiprocessing.get_context("spawn"))
     try:
-        for fut in as_completed([pool.submit(run_case, s) for s in specs]):
+        for fut in as_completed([pool.submit(run, s) for s in specs]):
             on_row(fut.result())
     except BaseException:
         pool.shutdown(wait=False, cancel_futures=True)
@@ -92,7 +115,7 @@ def _run_process(specs: list[dict], workers: int, on_row: Callable[[dict], None]
 
 
 def _run_ray(specs: list[dict], workers: int, address: str | None,
-             on_row: Callable[[dict], None]) -> None:
+             on_row: Callable[[dict], None], run: Callable[[dict], dict] = run_case) -> None:
     """Ray tasks: an existing cluster at `address`, or a local Ray of `workers` CPUs started
     here (no dashboard, a small object store) and shut down after."""
     try:
@@ -107,7 +130,7 @@ def _run_ray(specs: list[dict], workers: int, address: str | None,
         ray.init(num_cpus=workers, object_store_memory=RAY_OBJECT_STORE_BYTES,
                  include_dashboard=False)
     try:
-        task = ray.remote(num_cpus=1)(run_case)
+        task = ray.remote(num_cpus=1)(run)
         pending = [task.remote(s) for s in specs]
         while pending:
             done, pending = ray.wait(pending, num_returns=1)
@@ -194,7 +217,7 @@ class ResultsFile:
 
 
 def _ordered(columns: list[str], params: tuple[str, ...]) -> list[str]:
-    head = [*HEAD, *params]
+    head = [*HEAD, *params, *(c for c in SIGHT_COLUMNS if c in columns)]
     middle = [c for c in columns if c not in head and c not in TAIL]
     return head + middle + list(TAIL)
 
@@ -252,9 +275,10 @@ class SweepResult:
 
 def run_sweep(spec: SweepSpec, out: str | pathlib.Path, workers: int = 2,
               engine: str = "process", address: str | None = None, resume: bool = False,
-              progress: bool = True) -> SweepResult:
+              progress: bool = True, run: Callable[[dict], dict] = run_case) -> SweepResult:
     """Run every (case, law) of `spec` not yet in OUT/results.csv on `engine`, then write
-    OUT/summary.md and the figures (sweep_figures.py)."""
+    OUT/summary.md and the figures (sweep_figures.py). `run`: the task, a top-level
+    function (picklable) of a case spec to its row, `run_case` or one of its shape."""
     from .sweep_figures import write_figures, write_summary
 
     if engine not in ENGINES:
@@ -289,9 +313,9 @@ def run_sweep(spec: SweepSpec, out: str | pathlib.Path, workers: int = 2,
 
     if todo:
         if engine == "process":
-            _run_process(todo, workers, on_row)
+            _run_process(todo, workers, on_row, run)
         else:
-            _run_ray(todo, workers, address, on_row)
+            _run_ray(todo, workers, address, on_row, run)
     rows = results.finish()
     wall = time.perf_counter() - t0
     errors = sum(1 for r in rows if r["error"])

@@ -2,9 +2,9 @@
 
 - `stability_map.png`: the final pixel and force errors against min |zeta . n| over the
   run, one colour per law (every sweep);
-- `success_<law>.png`: for a 2-D grid, which grid points succeed, per law;
-- `metrics_vs_<key>.png`: for a 1-D grid, the errors, the peak force and the contact
-  fraction against the key, one colour per law.
+- `success_<law>.png`: for a 2-D grid of numbers, which grid points succeed, per law;
+- `metrics_vs_<key>.png`: for a 1-D grid of numbers or vectors, the errors, the peak
+  force and the contact fraction against the key, one colour per law.
 """
 
 from __future__ import annotations
@@ -20,6 +20,7 @@ from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 from matplotlib.patches import Patch
 
+from .sight import SIGHT_COLUMNS, SIGHT_LABELS
 from .sweep_spec import SUCCESS_FORCE_N, SUCCESS_PIXEL_PX, SweepSpec, lookup
 
 LOG_FLOOR = 1e-4  # errors below this are drawn at it on the log axes
@@ -226,10 +227,14 @@ def write_figures(spec: SweepSpec, rows: list[dict], out: pathlib.Path) -> list[
     if not any(was_run(r) for r in rows):
         return []
     paths = [stability_map(spec, rows, out / "stability_map.png")]
-    if len(spec.grid_keys) == 2:
+    values = spec.grid_values
+    scalar = {k: all(isinstance(v, (int, float)) for v in values[k]) for k in spec.grid_keys}
+    if len(spec.grid_keys) == 2 and all(scalar.values()):
         paths += [success_heatmap(spec, rows, law, out / f"success_{law}.png")
                   for law in spec.laws]
-    if len(spec.grid_keys) == 1 and not spec.random_keys:
+    numeric = all(isinstance(v, (int, float)) or (isinstance(v, list) and all(
+        isinstance(x, (int, float)) for x in v)) for vs in values.values() for v in vs)
+    if len(spec.grid_keys) == 1 and not spec.random_keys and numeric:
         name = re.sub(r"[^A-Za-z0-9_.-]", "_", spec.grid_keys[0])
         paths.append(metrics_vs_key(spec, rows, out / f"metrics_vs_{name}.png"))
     return paths
@@ -264,6 +269,62 @@ def _touch_down(spec: SweepSpec, rows: list[dict]) -> list[str]:
                   and (num(r, "surface_tilt_deg") > lim) == steep]
             cells.append(f"{len(at)}, {max(at, default=math.nan):.3g}")
         lines.append(f"| {law} | " + " | ".join(cells) + " |")
+    return lines
+
+
+SIGHT_KEYS = ("camera.", "surface.")  # vectors the sight columns stand for in the summary
+BY_VALUES_MAX = 20  # a by-value table lists at most this many values; more are binned
+SIGHT_BINS = {"camera_elevation_deg": 10.0, "zeta_dot_n_min_scene": 0.1,
+              "zeta_dot_n_max_scene": 0.1}  # the bins' widths, when binned
+
+
+def varying_sight(rows: list[dict]) -> list[str]:
+    """The sight columns (sight.SIGHT_COLUMNS) whose value differs between the cases."""
+    return [c for c in SIGHT_COLUMNS
+            if len({round(num(r, c), 6) for r in rows if math.isfinite(num(r, c))}) > 1]
+
+
+def seen_by_sight(spec: SweepSpec, rows: list[dict], col: str) -> bool:
+    """Whether `col` is an element of a camera or surface vector (camera.position.0) whose
+    effect the sight columns say, when they vary."""
+    return (col not in spec.grid_keys and col.startswith(SIGHT_KEYS)
+            and bool(varying_sight(rows)))
+
+
+def by_columns(spec: SweepSpec, rows: list[dict]) -> list[str]:
+    """The columns the summary counts successes by: each scalar grid key, and, when the
+    camera or the surface varies, the view's quantities (camera elevation, min |zeta . n|)
+    rather than a vector's elements one by one (camera.position.0, .1, .2)."""
+    scalars = [c for c in spec.param_columns
+               if any(c == k or c.startswith(k + ".") for k in spec.grid_keys)
+               and not seen_by_sight(spec, rows, c)]
+    sight_cols = [c for c in varying_sight(rows) if c != "zeta_dot_n_max_scene"]
+    return scalars + sight_cols
+
+
+def _by_table(spec: SweepSpec, rows: list[dict], col: str) -> list[str]:
+    """Successes per value of `col` (binned when it takes more than BY_VALUES_MAX)."""
+    name = SIGHT_LABELS.get(col, label(col))
+    texts = sorted({str(r.get(col)) for r in rows if not math.isfinite(num(r, col))
+                    and r.get(col) not in (None, "")})
+    values = sorted({num(r, col) for r in rows if math.isfinite(num(r, col))})
+    if texts:  # a text parameter (e.g. force.direction = "measured")
+        groups = [(v, lambda x, r, v=v: str(r.get(col)) == v) for v in texts]
+    elif len(values) > BY_VALUES_MAX and col in SIGHT_BINS:
+        w = SIGHT_BINS[col]
+        keys = sorted({math.floor(v / w) for v in values})
+        groups = [(f"{k * w:g} .. {(k + 1) * w:g}",
+                   lambda x, r, k=k: math.floor(x / w) == k) for k in keys]
+    else:
+        groups = [(f"{v:.4g}", lambda x, r, v=v: x == v) for v in values]
+    lines = ["", f"Successful cases by {name} (of those run):", "",
+             "| value | " + " | ".join(spec.laws) + " |", "|---|" + "---|" * len(spec.laws)]
+    for text, match in groups:
+        cells = []
+        for law in spec.laws:
+            at = [r for r in rows if r["law"] == law and was_run(r) and match(num(r, col), r)]
+            cells.append(f"{sum(flag(r, 'success') for r in at)}/{len(at)}")
+        lines.append(f"| {text} | " + " | ".join(cells) + " |")
     return lines
 
 
@@ -302,25 +363,21 @@ def write_summary(spec: SweepSpec, rows: list[dict], out: pathlib.Path,
                   "The range of each parameter over the successful runs:", "",
                   "| parameter | " + " | ".join(spec.laws) + " |",
                   "|---|" + "---|" * len(spec.laws)]
-        for col in spec.param_columns:
+        for col in [c for c in spec.param_columns if not seen_by_sight(spec, rows, c)]:
             cells = []
             for law in spec.laws:
                 vals = [num(r, col) for r in rows if r["law"] == law and flag(r, "success")]
                 cells.append(_range([v for v in vals if math.isfinite(v)]))
             lines.append(f"| {label(col)} | " + " | ".join(cells) + " |")
-    for col in spec.param_columns:
-        if not any(col == k or col.startswith(k + ".") for k in spec.grid_keys):
-            continue
-        values = sorted({num(r, col) for r in rows})
-        lines += ["", f"Successful cases by {label(col)} (of those run):", "",
-                  "| value | " + " | ".join(spec.laws) + " |",
-                  "|---|" + "---|" * len(spec.laws)]
-        for v in values:
+        for col in varying_sight(rows):
             cells = []
             for law in spec.laws:
-                at = [r for r in rows if r["law"] == law and num(r, col) == v and was_run(r)]
-                cells.append(f"{sum(flag(r, 'success') for r in at)}/{len(at)}")
-            lines.append(f"| {v:g} | " + " | ".join(cells) + " |")
+                vals = [num(r, col) for r in rows if r["law"] == law and flag(r, "success")]
+                vals = [v for v in vals if math.isfinite(v)]
+                cells.append(f"{min(vals):.4g} .. {max(vals):.4g}" if vals else "none")
+            lines.append(f"| {SIGHT_LABELS[col]} | " + " | ".join(cells) + " |")
+    for col in by_columns(spec, rows):
+        lines += _by_table(spec, rows, col)
     lines += _touch_down(spec, rows)
     refused = [r for r in rows if r.get("refused") and r["law"] == spec.laws[0]]
     if refused:

@@ -42,10 +42,11 @@ from dataclasses import dataclass
 import numpy as np
 import tomllib
 
+from ..control.law import LAW_NAMES
 from ..paths import ASSETS_DIR
 from ..rig.scene import ConfigError, number
 from ..sim.loop import VISION_MODES
-from ..sim.scenario import LAW_NAMES, shipped_scenarios
+from ..sim.scenario import shipped_scenarios
 from .sweep_checks import StartChecks
 
 SPEC_KEYS = ("base", "laws", "vision", "duration", "set", "grid", "random")
@@ -258,7 +259,14 @@ def load_spec(name_or_path: str | pathlib.Path) -> SweepSpec:
     """Read a sweep spec (a file or a shipped name) and validate every case (see the
     module docstring)."""
     path = resolve_spec(name_or_path)
-    raw = _read_toml(path, "sweep spec")
+    return spec_from_raw(_read_toml(path, "sweep spec"), path)
+
+
+def spec_from_raw(raw: dict, path: pathlib.Path) -> SweepSpec:
+    """A spec from its parsed TOML `raw`, read from `path` (a base relative to the spec is
+    found from it): what `load_spec` does once the file is read, for a spec adapted in
+    code (`case1_map` drops a reading the controller does not know yet)."""
+    raw = copy.deepcopy(raw)
     for key in raw:
         if key not in SPEC_KEYS:
             raise ConfigError(f"{path}: unknown key {key!r}; valid keys: {', '.join(SPEC_KEYS)}")
