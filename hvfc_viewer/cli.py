@@ -179,23 +179,36 @@ def _replay(args: argparse.Namespace) -> int:
 
 def _export(args: argparse.Namespace) -> int:
     from .sim.record import load_record
-    from .study import export
+    from .study import export, video
 
-    if args.csv is None and args.rerun is None:
-        print("hvfc export: error: give --csv FILE, --rerun FILE.rrd or both", file=sys.stderr)
+    if args.csv is None and args.rerun is None and args.mp4 is None:
+        print("hvfc export: error: give --csv FILE, --rerun FILE.rrd, --mp4 FILE.mp4 or "
+              "several", file=sys.stderr)
         return 2
     if args.rerun is not None:  # the extra's absence, a bad file name: said before any work
         export.import_rerun()
         export.check_rerun_target(args.rerun, args.frame_stride)
+    if args.mp4 is not None:
+        video.import_av()
+        video.check_mp4_target(args.mp4, args.view, args.speed)
     record = load_record(args.record)
-    summary: dict = {"record": str(record.folder)}
+    summary: dict = {"record": str(record.folder), "partial": record.partial}
     if args.csv is not None:
         summary["csv"] = str(export.export_csv(record, args.csv))
     if args.rerun is not None:
         summary["rerun"] = export.export_rerun(record, args.rerun,
                                                frame_stride=args.frame_stride)
+    if args.mp4 is not None:
+        summary["mp4"] = video.export_mp4(record, args.mp4, view=args.view, speed=args.speed)
     print(json.dumps(summary))
     return 0
+
+
+def _speed(key: str, value: float) -> float:
+    from .rig.scene import number
+    from .study.video import SPEED_RANGE
+
+    return number(key, value, *SPEED_RANGE)
 
 
 def _scenarios(_args: argparse.Namespace) -> int:
@@ -291,7 +304,7 @@ def build_parser() -> argparse.ArgumentParser:
     rp.add_argument("--port", type=_flag(_range(*PORT_RANGE), integer=True), default=8080,
                     help="0 to 65535 (0: any free port)")
     rp.set_defaults(func=_replay)
-    x = sub.add_parser("export", help="a record as CSV, or as a Rerun recording (.rrd)")
+    x = sub.add_parser("export", help="a record as CSV, a Rerun recording (.rrd) or a video")
     x.add_argument("record", help="a record's folder")
     x.add_argument("--csv", default=None, metavar="FILE",
                    help="the 1 kHz log as CSV (the numbers of log.npz, 17 digits)")
@@ -300,6 +313,14 @@ def build_parser() -> argparse.ArgumentParser:
                         "'hvfc_viewer[rerun]')")
     x.add_argument("--frame-stride", type=_flag(_range(1, None), integer=True), default=2,
                    help="--rerun: an image every N camera frames (default 2)")
+    x.add_argument("--mp4", default=None, metavar="FILE.mp4",
+                   help="an H.264 video of the record (the [video] extra: pip install "
+                        "'hvfc_viewer[video]')")
+    x.add_argument("--view", choices=("camera", "3d"), default="camera",
+                   help="--mp4: the camera's image with its marks, or the rig from a fixed "
+                        "3D viewpoint (default: camera)")
+    x.add_argument("--speed", type=_flag(_speed), default=1.0,
+                   help="--mp4: record seconds per video second, 0.05 to 20 (default 1)")
     x.set_defaults(func=_export)
     sc = sub.add_parser("scenarios", help="list the shipped scenarios")
     sc.set_defaults(func=_scenarios)

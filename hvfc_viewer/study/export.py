@@ -1,7 +1,10 @@
 """`hvfc export RECORD --csv FILE` and `--rerun FILE.rrd`: a record for other tools.
 
 CSV: the 1 kHz log, one row per tick, the columns of log.csv (sim/log.py), each number
-written with 17 significant digits, so that it reads back equal to log.npz's float64.
+written with 17 significant digits, so that it reads back equal to log.npz's float64. Each
+column's name ends in its unit (`LOG_UNITS`): `t_s`, `q_0_rad`, `dq_0_rad_s`, `F_e_0_N`,
+`tau_0_Nm`, ...; `unitless` for a ratio or a unit vector, `bool` for 0/1, `bits` for the
+safety bitmask.
 
 Rerun (rerun-sdk, the `[rerun]` extra): a recording that opens in the Rerun viewer, its
 entities a tree, its time the `sim_time` timeline (record time: s from the record's first
@@ -40,7 +43,7 @@ import numpy as np
 from ..rig.meshes import load_visual_meshes
 from ..rig.scene import ConfigError
 from ..rig.world import FINGERS, VISUAL_LINKS
-from ..sim.log import LOG_COLUMNS, LOG_FIELDS, csv_header
+from ..sim.log import LOG_COLUMNS, LOG_FIELDS
 from ..sim.record import Record
 from .playback import Playback
 
@@ -52,16 +55,35 @@ PATH_FRAMES = 90  # camera frames of the tip's pixel path drawn with each image
 RERUN_PIXEL = 0.5  # [px] Rerun's pixel coordinates minus ours
 JPEG_QUALITY = 85
 APPLICATION_ID = "hvfc_viewer"
+LOG_UNITS = {  # each log field's unit (sim/log.py), the suffix of its CSV columns
+    "t": "s", "q": "rad", "dq": "rad_s", "p_meas": "px", "p_true": "px", "p_d": "px",
+    "F_e": "N", "F_d": "N", "tau_e": "Nm", "tau_cmd": "Nm", "tau": "Nm", "zeta": "unitless",
+    "V": "J", "f_d_ref": "N", "tau_h": "Nm", "contact": "bool", "w": "unitless",
+    "safety": "bits", "F_e_true": "N", "tau_e_true": "Nm", "surface_offset": "m",
+    "link_contact": "bool",
+}
+
+
+def csv_header_with_units() -> list[str]:
+    """The export's column names: log.csv's (a field by its name, or name_0, name_1, ...)
+    each followed by its field's unit: t_s, q_0_rad, ..., F_e_0_N, ..."""
+    names = []
+    for k, c in LOG_COLUMNS.items():
+        unit = LOG_UNITS[k]
+        w = c.stop - c.start
+        names += [f"{k}_{unit}"] if w == 1 else [f"{k}_{j}_{unit}" for j in range(w)]
+    return names
 
 
 def export_csv(record: Record, path: str | pathlib.Path) -> pathlib.Path:
-    """Write the record's log as CSV (17 significant digits: log.npz's values exactly)."""
+    """Write the record's log as CSV (17 significant digits: log.npz's values exactly),
+    its header `csv_header_with_units()`."""
     path = pathlib.Path(path)
     cols = [np.asarray(record.log[k], float).reshape(record.ticks, LOG_FIELDS[k])
             for k in LOG_COLUMNS]
     rows = np.concatenate(cols, axis=1) if cols else np.zeros((0, 0))
     path.parent.mkdir(parents=True, exist_ok=True)
-    np.savetxt(path, rows, delimiter=",", header=",".join(csv_header()), comments="",
+    np.savetxt(path, rows, delimiter=",", header=",".join(csv_header_with_units()), comments="",
                fmt="%.17g")
     return path
 
