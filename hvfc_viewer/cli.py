@@ -79,13 +79,13 @@ def _run(args: argparse.Namespace) -> int:
     return 0
 
 
-EXPERIMENTS = ("case1", "case2", "contact", "all")
+EXPERIMENTS = ("case1", "case2", "contact", "case1-map", "all")
 
 
 def _experiment(args: argparse.Namespace) -> int:
     import pathlib
 
-    from .study import contact, experiments, figures, report
+    from .study import case1_map, contact, experiments, figures, report
 
     out = pathlib.Path(args.out or ("experiments" if args.case == "all"
                                     else f"experiments/{args.case}"))
@@ -98,6 +98,10 @@ def _experiment(args: argparse.Namespace) -> int:
             result = experiments.run_case2(out, args.duration, args.vision)
             summary = {"metrics": str(out / "metrics.json"), "figure": str(result.figure),
                        **result.metrics}
+        elif args.case == "case1-map":
+            result = case1_map.run_map(out, args.duration)
+            summary = {"map": str(out / "map.md"), "figure": str(result.figure),
+                       "readings_not_yet_available": result.missing}
         elif args.case == "contact":
             study = contact.run_contact_study(duration=args.duration or 15.0)
             out.mkdir(parents=True, exist_ok=True)
@@ -254,8 +258,10 @@ def build_parser() -> argparse.ArgumentParser:
     e = sub.add_parser("experiment", help="the paper's experiments: figures, metrics, a report",
                        description="case1: the ellipse with friction, HVFC and PVFC (Fig. 4); "
                                    "case2: a hand drags link 5 away and back (Fig. 5); "
-                                   "contact: why Case 1 loses contact while it wipes; all: "
-                                   "the three and OUT/report.md with the paper's bounds "
+                                   "contact: why Case 1 loses contact while it wipes; "
+                                   "case1-map: Case 1 over the camera's elevation, where the "
+                                   "paper's claim holds; all: "
+                                   "the four and OUT/report.md with the paper's bounds "
                                    "beside ours.")
     e.add_argument("case", choices=EXPERIMENTS)
     e.add_argument("--out", default=None,
