@@ -11,6 +11,11 @@ the sensors in the conventions of the paper's notes:
 Both describe the last completed physics step (MuJoCo computes sensors before it
 integrates), i.e. they are one tick (1 ms) old, like a real 1 kHz sensor.
 
+A plant may instead FOLLOW a real robot (`follow`): its joints set to the measured q, dq
+and its kinematics computed (mj_kinematics and mj_camlight: the poses a page draws and the
+virtual camera renders; 4 us a tick where mj_forward's dynamics and sensors cost 40 us),
+never stepped.
+
 An unstable step (MuJoCo's warning of a NaN, infinite or huge position, velocity or
 acceleration) never resets the simulation behind its users' backs, as MuJoCo's auto-reset
 would (time back to 0, the arm at MuJoCo's zero pose): the plant freezes at the state
@@ -161,6 +166,17 @@ class Plant(CameraRenders):
     @property
     def dq(self) -> np.ndarray:
         return self.data.qvel.copy()
+
+    def follow(self, t: float, q: np.ndarray, dq: np.ndarray) -> None:
+        """Follower mode: the state of a real robot, measured at time t [s] (q [rad], dq
+        [rad/s]), set and its kinematics computed (bodies, sites, camera); never stepped
+        (its sensors and contacts are not computed: a real robot has no simulated truth)."""
+        d = self.data
+        d.qpos[:] = q
+        d.qvel[:] = dq
+        d.time = t
+        mujoco.mj_kinematics(self.model, d)
+        mujoco.mj_camlight(self.model, d)
 
     def step(self, tau: np.ndarray) -> None:
         """One physics step with joint torques `tau` [Nm] (the motors clip to the limits),

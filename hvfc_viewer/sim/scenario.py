@@ -104,6 +104,16 @@ class Disturbance:
 
 
 @dataclass(frozen=True)
+class DeviceConfig:
+    """The real rig's sensors (read only with `--robot franka://HOST`: a MuJoCo run
+    simulates its own): `[sensors] ft`, `[camera] device` and `[camera] calibration`."""
+
+    ft: str | None = None  # "netft://HOST[:PORT]"; None: the robot's estimate O_F_ext_hat_K
+    camera: int | str | None = None  # OpenCV's device index or a video; None: the virtual
+    calibration: str | None = None  # camera (vision "project"); the OpenCV YAML file
+
+
+@dataclass(frozen=True)
 class Scenario:
     duration: float = 10.0  # [s] simulated
     scene: SceneConfig = field(default_factory=SceneConfig)
@@ -122,6 +132,7 @@ class Scenario:
     mass_scale: float = 1.0  # the controller's model: link masses and inertias x this
     occlusions: tuple[Occlusion, ...] = ()
     surface_motions: tuple[SurfaceMotion, ...] = ()
+    devices: DeviceConfig = field(default_factory=DeviceConfig)
     # The scenario table it was read from (a record keeps it: replay rebuilds the run)
     doc: dict = field(default_factory=dict, compare=False, repr=False)
 
@@ -132,10 +143,11 @@ class Scenario:
 
 
 # -- parsing ------------------------------------------------------------------------------
+_DEVICE_KEYS = {"camera": ("device", "calibration"), "sensors": ("ft",)}  # DeviceConfig's
 _TABLES = {
     "robot": ("q0_deg", "joint_friction"),
     "camera": ("position", "look_at", "fovy_deg", "width", "height", "fps", "latency_frames",
-               "noise_px"),
+               "noise_px", *_DEVICE_KEYS["camera"]),
     "surface": ("point", "rpy_deg", "size", "stiffness", "damping_ratio", "friction"),
     "controller": ("law", "K_s", "K_v", "K_I", "k_f", "B_d", "K_d", "q_d_deg", "K_hold",
                    *ExtendedGains.__dataclass_fields__),
@@ -145,7 +157,7 @@ _TABLES = {
     "disturbance": ("link", "force", "start", "stop", "profile"),
     "metrics": ("start",),
     "safety": tuple(SafetyConfig.__dataclass_fields__),
-    "sensors": tuple(SensorConfig.__dataclass_fields__),
+    "sensors": (*SensorConfig.__dataclass_fields__, *_DEVICE_KEYS["sensors"]),
     "model": ("payload_kg", "mass_scale"),
     "occlusion": ("start", "stop"),
     "surface_motion": ("start", "stop", "velocity"),
@@ -200,10 +212,45 @@ def _law(value) -> str:
     return value
 
 
+def _devices(t: dict) -> DeviceConfig:
+    """The real rig's keys, taken out of their tables (`t`'s copies) and checked."""
+    from ..rig.netft import parse_netft_url
+
+    ft = t["sensors"].pop("ft", None)
+    device = t["camera"].pop("device", None)
+    calibration = t["camera"].pop("calibration", None)
+    if ft is not None:
+        try:
+            parse_netft_url(ft if isinstance(ft, str) else repr(ft))
+        except ValueError as exc:
+            raise ConfigError(f"sensors.ft: {exc}") from None
+    if device is not None and (isinstance(device, bool) or not (
+            (isinstance(device, int) and 0 <= device <= 1024)
+            or (isinstance(device, str) and device.strip()))):
+        raise ConfigError(f"camera.device: expected OpenCV's device index (0, 1, ...) or a "
+                          f"video's path, got {device!r}")
+    if (device is None) != (calibration is None):
+        raise ConfigError("camera.calibration: a camera device needs its calibration and a "
+                          "calibration its device: give camera.device and camera.calibration "
+                          "together")
+    if calibration is not None:
+        if not isinstance(calibration, str):
+            raise ConfigError(f"camera.calibration: expected an OpenCV YAML file's path, got "
+                              f"{calibration!r}")
+        from ..rig.camera_device import load_calibration
+
+        try:
+            load_calibration(calibration)
+        except (OSError, ValueError) as exc:
+            raise ConfigError(f"camera.calibration: {exc}") from None
+    return DeviceConfig(ft=ft, camera=device, calibration=calibration)
+
+
 def scenario_from_dict(doc: dict) -> Scenario:
     _check_keys("the scenario", doc, _TOP + tuple(_TABLES))
-    t = {name: _check_keys(f"[{name}]", doc.get(name, {}), keys)
+    t = {name: dict(_check_keys(f"[{name}]", doc.get(name, {}), keys))
          for name, keys in _TABLES.items() if name not in _ARRAYS}
+    devices = _devices(t)
     arrays = {name: _array_of_tables(doc, name) for name in _ARRAYS}
     model = t["model"]
     scene = SceneConfig(q0_deg=t["robot"].get("q0_deg", Q0_DEG),
@@ -295,7 +342,7 @@ def scenario_from_dict(doc: dict) -> Scenario:
         mass_scale=number("model.mass_scale", model.get("mass_scale", 1.0), 0.5, 2.0),
         occlusions=parse_occlusions(arrays["occlusion"]),
         surface_motions=parse_surface_motions(arrays["surface_motion"]),
-        doc=copy.deepcopy(doc))
+        devices=devices, doc=copy.deepcopy(doc))
 
 
 def shipped_scenarios() -> dict[str, tuple[pathlib.Path, str]]:

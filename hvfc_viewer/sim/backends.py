@@ -1,0 +1,67 @@
+"""The loop's robot backends: the MuJoCo plant (the default) or a real Franka through
+pylibfranka (`franka://HOST`), with the real rig's sensors of the scenario's `[sensors] ft`
+and `[camera] device`, `calibration` (`DeviceConfig`).
+
+A real robot's camera model is its calibration (K, the pose): the law's image Jacobian,
+the projected vision and target admission use it; the page's virtual camera (the
+scenario's `[camera]` pose) still renders the plant that follows the robot.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..rig.backend import WristForce, open_franka
+from ..rig.camera import PinholeCamera
+from ..rig.device import Robot
+from ..rig.plant import Plant
+from ..rig.robot import PandaModel
+from ..rig.scene import ConfigError
+from ..rig.sim_robot import SimRobot
+from .scenario import Scenario
+from .sensing import RigSources
+
+SIMULATED_ONLY = ("disturbances", "occlusions", "surface_motions")  # scenario fields
+
+
+def check_real_rig(scenario: Scenario) -> None:
+    """A scenario a real robot can run: no scripted pushes, occlusions or surface motions
+    (they act on the simulated world); ConfigError naming the table otherwise."""
+    tables = {"disturbances": "[[disturbance]]", "occlusions": "[[occlusion]]",
+              "surface_motions": "[[surface_motion]]"}
+    for name in SIMULATED_ONLY:
+        if getattr(scenario, name):
+            raise ConfigError(f"{tables[name]}: acts on the simulated world; a run on a real "
+                              "robot (--robot) has none: remove it from the scenario")
+
+
+def open_backend(scenario: Scenario, plant: Plant, model: PandaModel,
+                 robot: str | Robot | None, dry_run: bool = False
+                 ) -> tuple[Robot, RigSources | None, PinholeCamera | None]:
+    """(the robot, its sources, its camera model or None for the scenario's) for `robot`:
+    None the MuJoCo plant, a URL (franka://HOST) a Franka, or a `Robot` made already (a
+    test's, or a real one given its sources by the scenario)."""
+    if robot is None:
+        return SimRobot(plant), None, None
+    check_real_rig(scenario)
+    devices = scenario.devices
+    sources = RigSources()
+    camera = None
+    try:
+        if devices.ft is not None:
+            from ..rig.netft import NetFTSensor
+
+            sources.ft = NetFTSensor(devices.ft)
+            sources.wrist = WristForce(model, plant.info.hand_mass)
+        if devices.camera is not None:
+            from ..rig.camera_device import OpenCVCamera
+
+            cam = sources.camera = OpenCVCamera(devices.camera, devices.calibration)
+            camera = PinholeCamera(np.asarray(cam.K, float), np.asarray(cam.cRb, float),
+                                   np.asarray(cam.ctb, float), cam.width, cam.height)
+        if isinstance(robot, str):
+            robot = open_franka(robot, model, dry_run=dry_run)
+    except BaseException:
+        sources.close()
+        raise
+    return robot, sources, camera
