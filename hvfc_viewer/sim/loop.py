@@ -1,9 +1,18 @@
-"""The control loop: one tick at 1 kHz of simulated time, from its parts.
+"""The control loop: one tick at 1 kHz, from its parts.
 
-    plant --q, dq--> model (Pinocchio: M, C, g, J, Jdot, x)
-    plant --F/T, tau_e, camera--> sensing (sensor models, vision)  --> F_e, tau_e, p
+    robot.read() --q, dq--> model (Pinocchio: M, C, g, J, Jdot, x)
+    robot.read() --F/T, tau_e--, camera --> sensing (sensor models, vision) --> F_e, tau_e, p
     references (the target p_d, dp_d) + the above --> controller (law, safety, guard) --> tau
-    tau --> plant; the tick's row --> the run's log (events, frames: `events.RunLog`)
+    tau --> robot.write(); the tick's row --> the run's log (events, frames: `events.RunLog`)
+
+The robot (rig/device.py `Robot`) is the MuJoCo plant (`SimRobot`, the default) or a real
+Franka (`FrankaRobot`, `robot="franka://HOST"`), and nothing above it knows which. On a
+real robot the plant FOLLOWS the measured posture (never stepped: the page draws it, the
+virtual camera renders and projects it), the log's truth columns (F_e_true, tau_e_true,
+contact, link_contact) are NaN, the scenario's time starts once the robot has moved to
+the scenario's start posture (`rig.backend.PostureMove`), and a robot error (a reflex, a
+lost connection) or a stalled loop is a safe stop naming it (`robot_error`), the robot
+left alone until `reset` (which runs its error recovery and the move again).
 
 The loop owns the plant and its parts (`Loop.from_scenario` builds them); other threads
 talk to it through `submit(command)`: a command is a function of the loop, applied at the
@@ -19,20 +28,24 @@ from __future__ import annotations
 
 import collections
 import math
+import time
 from collections.abc import Callable
 
 import numpy as np
 
+from ..rig.backend import PostureMove
 from ..rig.camera import PinholeCamera
+from ..rig.device import DeviceError, Robot
 from ..rig.plant import Plant
 from ..rig.reach import TargetAdmission
 from ..rig.robot import TOOL_OFFSET, TOOL_PARENT_FRAME, PandaModel
+from .backends import open_backend
 from .controller import Controller
 from .events import RunLog
 from .faults import surface_velocity
 from .log import ROW_WIDTH, column
 from .scenario import Scenario
-from .sensing import READOUTS, VISION_MODES, WINDOW_PX, Sensing
+from .sensing import READOUTS, VISION_MODES, WINDOW_PX, RigSources, Sensing
 from .snapshot import LIMIT_NAMES, Snapshot
 from .targets import check_targets
 
@@ -40,6 +53,9 @@ __all__ = ["READOUTS", "VISION_MODES", "WINDOW_PX", "Loop"]
 
 Command = Callable[["Loop"], None]
 _STILL = np.zeros(2)  # [px/s] a fixed target's velocity
+COMPUTE_TICKS = 1 << 16  # the loop's compute per tick is kept for this many last ticks
+STALL_TICKS = 50  # a real robot's control ticks missed at once: the loop stalled, a safe stop
+MOVE_TIMEOUT = 10.0  # [s] the move to the start posture may take this much longer than planned
 (_T, _P_MEAS, _P_TRUE, _Q, _P_D, _F_E, _F_D, _TAU_H, _TAU, _ZETA, _V, _CONTACT, _W, _SAFETY,
  _F_E_TRUE, _TAU_E_TRUE, _SURFACE, _LINK_CONTACT) = (
     column(k) for k in ("t", "p_meas", "p_true", "q", "p_d", "F_e", "F_d", "tau_h", "tau",
@@ -53,13 +69,25 @@ class Loop:
 
     def __init__(self, scenario: Scenario, plant: Plant, model: PandaModel,
                  camera: PinholeCamera, admission: TargetAdmission, sensing: Sensing,
-                 controller: Controller, runlog: RunLog) -> None:
+                 controller: Controller, runlog: RunLog, arm: Robot | None = None,
+                 robot_url: str = "mujoco") -> None:
+        """`arm`: the robot the loop reads and commands (default: the plant's `SimRobot`);
+        `robot_url` says which, for the record. (`robot` is the controller's model.)"""
+        from ..rig.sim_robot import SimRobot
+
         self.scenario, self.plant, self.robot, self.camera = scenario, plant, model, camera
         self.admission, self.sensing, self.controller = admission, sensing, controller
         self.runlog = runlog
-        self.dt = plant.dt
+        self.arm: Robot = arm if arm is not None else SimRobot(plant)
+        self.robot_url = robot_url
+        self.simulated = bool(getattr(self.arm, "simulated", False))
+        self.dry_run = bool(getattr(self.arm, "dry_run", False))
+        self.dt = plant.dt if self.simulated else self.arm.dt
         self._row = np.full(ROW_WIDTH, np.nan)  # when there is no log
         self._commands: collections.deque[Command] = collections.deque()
+        self.compute_s = np.zeros(COMPUTE_TICKS)  # [s] from read() returning to write()
+        self.compute_ticks = 0  # ticks timed so far (the newest at compute_ticks - 1)
+        self.robot_error: str | None = None  # the robot's error that stopped the loop
         self.steps = 0
         self.reset(note=False)
         self._note_start()
@@ -67,25 +95,53 @@ class Loop:
     @classmethod
     def from_scenario(cls, scenario: Scenario, vision: str = "render", law: str | None = None,
                       plant: Plant | None = None, log: bool = True,
-                      readout: str = "full") -> Loop:
+                      readout: str = "full", robot: str | Robot | None = None,
+                      dry_run: bool = False) -> Loop:
         """The loop of `scenario` with its parts. `log`: keep a log from the start (a
-        headless run), or only while recording (the page). `law`: the scenario's if None."""
+        headless run), or only while recording (the page). `law`: the scenario's if None.
+        `robot`: None the MuJoCo plant; "franka://HOST" a Franka (`dry_run`: read and
+        shown, never commanded), or a `Robot` made already."""
         plant = plant or Plant(scenario.scene)
         model = PandaModel(mass_scale=scenario.mass_scale)  # the controller's model
-        camera = PinholeCamera.from_config(scenario.scene.camera)  # its calibration: exact
+        arm, sources, device_camera = open_backend(scenario, plant, model, robot, dry_run)
+        try:
+            return cls._build(scenario, vision, law, plant, log, readout, model, arm,
+                              sources, device_camera,
+                              robot if isinstance(robot, str) else "mujoco")
+        except BaseException:
+            if sources is not None:
+                arm.close()
+                sources.close()
+            raise
+
+    @classmethod
+    def _build(cls, scenario, vision, law, plant, log, readout, model, arm,
+               sources: RigSources | None, device_camera, robot_url: str) -> Loop:
+        # the camera model: a real camera's calibration, else the scene's (exact)
+        camera = device_camera or PinholeCamera.from_config(scenario.scene.camera)
         # Target admission (rig/reach.py), with a model of its own: a scenario's targets are
         # checked here; the page checks each click with it.
         admission = TargetAdmission(scenario.scene, camera)
         check_targets(scenario, admission)
-        sensing = Sensing(scenario, plant, camera, plant.dt, vision, readout)
+        sensing = Sensing(scenario, plant, camera, plant.dt, vision, readout, sources)
         capacity = int(math.ceil(scenario.duration / plant.dt)) + 2 if log else None
         holder: list[Loop] = []
         runlog = RunLog(lambda: (float(plant.data.time), holder[0].steps if holder else 0),
                         plant.dt, capacity)
         controller = Controller(scenario, model, camera, plant.dt, runlog.note, law)
-        loop = cls(scenario, plant, model, camera, admission, sensing, controller, runlog)
+        loop = cls(scenario, plant, model, camera, admission, sensing, controller, runlog,
+                   arm, robot_url)
         holder.append(loop)
         return loop
+
+    def close(self) -> None:
+        """Let go of the robot (a real one finishes its motion) and the rig's sensors; the
+        plant's renderers closed (on the thread that made them)."""
+        if not self.simulated:
+            self.arm.close()
+            if self.sensing.sources is not None:
+                self.sensing.sources.close()
+        self.plant.close()
 
     # -- the parts' faces -----------------------------------------------------------------
     vision = property(lambda self: self.sensing.vision)
@@ -190,9 +246,23 @@ class Loop:
 
     # -- state ---------------------------------------------------------------------------
     def reset(self, note: bool = True) -> None:
-        """Back to the scenario's start (plant, camera, sensors, references, guard, safety)."""
+        """Back to the scenario's start (plant, camera, sensors, references, guard, safety).
+        A real robot: its error recovered first (DeviceError if it cannot be), then moved
+        to the scenario's start posture by the next ticks (a dry run starts where it is)."""
         self.plant.reset()
-        start = self.robot.terms(self.plant.data.qpos, self.plant.data.qvel)
+        if not self.simulated:
+            if self.robot_error is not None:
+                self.arm.recover()
+                self.robot_error = None
+            self._move: PostureMove | None = None
+            self._awaiting_start = True  # the next tick plans the move from where it is
+            self._missed_seen = self.arm.missed_deadlines
+            self._t0 = 0.0
+        self._start(self.plant.data.qpos, self.plant.data.qvel, note)
+
+    def _start(self, q: np.ndarray, dq: np.ndarray, note: bool) -> None:
+        """The scenario's start at the posture (q, dq)."""
+        start = self.robot.terms(q, dq)
         self.controller.reset(start, self.robot.tool_axis_terms()[0])
         self.sensing.reset()
         tgt = self.scenario.target
@@ -226,20 +296,112 @@ class Loop:
         if v is not None:
             self.plant.set_surface_offset(self.plant.surface_offset() + v * self.dt)
 
+    # -- a real robot's start, stop and pause -------------------------------------------------
+    def _robot_stopped(self, message: str) -> None:
+        """The robot stopped (its error, a lost connection): a safe stop naming it; the
+        loop leaves the robot alone until `reset`."""
+        self.robot_error = message
+        self._safe_stop(message)
+
+    def _safe_stop(self, message: str) -> None:
+        if self.controller.stop_robot(message):
+            self._stopped_seen = True
+            self.note("safe_stop", reason=self.safety_reason)
+
+    def _real_time(self, state) -> float | None:
+        """A real robot's tick before the law: the plant follows it; the move to the start
+        posture (None then: the tick is done), else the scenario's time [s]."""
+        arm = self.arm
+        if self._awaiting_start:
+            self._awaiting_start = False
+            if self.dry_run:  # never commanded: the scenario starts where the robot is
+                self._t0 = state.t
+                self._start(state.q, state.dq, note=False)
+            else:
+                self._move = PostureMove(state.q, self.scenario.scene.q0)
+                self._t0 = state.t
+        missed = arm.missed_deadlines - self._missed_seen
+        self._missed_seen = arm.missed_deadlines
+        if missed > STALL_TICKS:
+            self._safe_stop(f"the loop stalled: {missed} of the robot's control ticks "
+                            f"({missed * self.dt * 1e3:.0f} ms) passed without a command")
+        t = state.t - self._t0
+        self.plant.follow(t, state.q, state.dq)
+        if self._move is None:
+            return t
+        move = self._move
+        terms = self.robot.terms(state.q, state.dq)
+        tau = move.torque(t, state.q, state.dq, terms.g)
+        try:
+            arm.write(tau)
+        except DeviceError as exc:
+            self._robot_stopped(str(exc))
+            return None
+        row = self._row  # the page's view of the move: no law, no log
+        p = self.camera.pixel(terms.x)
+        row[:] = 0.0
+        row[_T], row[_Q], row[_P_TRUE], row[_P_D], row[_TAU] = t - move.duration, state.q, p, p, tau
+        self._tick_state = (row, terms, None, None)
+        if move.done(t, state.q):  # there: the scenario starts with the next tick
+            self._move = None
+            self._t0 = state.t + self.dt
+            self._start(state.q, state.dq, note=True)
+        elif t > move.duration + MOVE_TIMEOUT:
+            self._robot_stopped(f"start_posture_not_reached: the robot is "
+                                f"{float(np.max(np.abs(state.q - move.q1))):.3f} rad from the "
+                                f"scenario's start posture {MOVE_TIMEOUT:g} s after its move")
+        return None
+
+    @property
+    def starting(self) -> bool:
+        """A real robot is on its way to the scenario's start posture."""
+        return not self.simulated and (self._awaiting_start or self._move is not None)
+
+    def hold_tick(self) -> None:
+        """A paused tick: the robot read, followed and held (gravity compensation and joint
+        damping, `Robot.hold`); the law's state unchanged. (The page's pause on a real robot,
+        which must hear from the loop every tick.)"""
+        if self._commands:
+            self.apply_commands()
+        if self.robot_error is not None:
+            return
+        try:
+            state = self.arm.read()
+            if not self.simulated:
+                self.plant.follow(state.t - self._t0, state.q, state.dq)
+            self.arm.hold()
+        except DeviceError as exc:
+            self._robot_stopped(str(exc))
+
     # -- the tick ------------------------------------------------------------------------
     def tick(self) -> None:
         if self._commands:
             self.apply_commands()
-        plant, sc, controller = self.plant, self.scenario, self.controller
-        data = plant.data
-        t = float(data.time)
-        if sc.disturbances:
-            self._apply_disturbances(t)
-        if sc.surface_motions:
-            self._move_surface(t)
-        q, dq = data.qpos.copy(), data.qvel.copy()
+        if self.robot_error is not None:
+            return  # stopped: nothing to command until reset
+        plant, sc, controller, arm = self.plant, self.scenario, self.controller, self.arm
+        if sc.disturbances or sc.surface_motions:  # (a simulated scene's only)
+            t = float(plant.data.time)
+            if sc.disturbances:
+                self._apply_disturbances(t)
+            if sc.surface_motions:
+                self._move_surface(t)
+        try:
+            state = arm.read()
+        except DeviceError as exc:
+            self._robot_stopped(str(exc))
+            return
+        began = time.perf_counter()
+        if self.simulated:
+            t = state.t
+        else:
+            t = self._real_time(state)
+            if t is None:
+                return
+        q, dq = state.q, state.dq
         terms = self.robot.terms(q, dq)
-        F_true, F_e, tau_true, tau_e = self.sensing.forces(terms, dq, controller.guard.last)
+        F_true, F_e, tau_true, tau_e = self.sensing.forces(state, terms, dq,
+                                                           controller.guard.last)
         p_true = self.camera.pixel(terms.x)  # the tool tip's true pixel
         frame, p_meas, seen, first = self.sensing.look(t, p_true)
         if first:
@@ -252,23 +414,48 @@ class Loop:
         log = self.runlog.log
         row = log.next_row() if log is not None else self._row
         tau = controller.step(t, terms, q, dq, p, seen, F_e, tau_e, p_d, dp_d, row)
-        plant.step(tau)
-        if plant.unstable is not None and controller.stop_unstable():
-            self._stopped_seen = True  # the plant froze: never a silent reset
-            self.note("safe_stop", reason=self.safety_reason, detail=plant.unstable)
+        k = self.compute_ticks
+        self.compute_s[k % COMPUTE_TICKS] = time.perf_counter() - began
+        self.compute_ticks = k + 1
+        failed = None
+        try:
+            if self.dry_run:
+                arm.hold()  # (a dry run's hold sends nothing: the robot holds itself)
+            else:
+                arm.write(tau)
+        except DeviceError as exc:
+            failed = str(exc)
+        if self.simulated:
+            if plant.unstable is not None and controller.stop_unstable():
+                self._stopped_seen = True  # the plant froze: never a silent reset
+                self.note("safe_stop", reason=self.safety_reason, detail=plant.unstable)
+            row[_CONTACT] = plant.in_contact()
+            row[_LINK_CONTACT] = plant.link_contact()
+            row[_SURFACE] = plant.surface_offset() if sc.surface_motions else 0.0
+        else:  # a real robot: no truth of contact
+            row[_CONTACT] = row[_LINK_CONTACT] = np.nan
+            row[_SURFACE] = 0.0
         row[_T] = t
         row[_P_MEAS] = p_meas if p_meas is not None else np.nan
         row[_P_TRUE] = p_true
-        row[_CONTACT] = plant.in_contact()
-        row[_LINK_CONTACT] = plant.link_contact()
         row[_F_E_TRUE] = F_true
         row[_TAU_E_TRUE] = tau_true
-        row[_SURFACE] = plant.surface_offset() if sc.surface_motions else 0.0
         self.steps += 1
         self._tick_state = (row, terms, frame, p_meas)
+        if failed is not None:
+            self._robot_stopped(failed)
         if controller.stopped and not self._stopped_seen:
             self._stopped_seen = True
             self.note("safe_stop", reason=self.safety_reason)
+
+    def compute_times(self) -> np.ndarray:
+        """[s] the loop's compute per tick (read() returned to write()), the last
+        COMPUTE_TICKS ticks' at most, oldest first."""
+        n = self.compute_ticks
+        if n <= COMPUTE_TICKS:
+            return self.compute_s[:n].copy()
+        k = n % COMPUTE_TICKS
+        return np.concatenate([self.compute_s[k:], self.compute_s[:k]])
 
     def snapshot(self) -> Snapshot | None:
         """A summary of the last tick (built on demand, so the 1 kHz tick stays lean)."""
@@ -305,7 +492,8 @@ class Loop:
             friction=sc.scene.surface.friction, stiffness=sc.scene.surface.stiffness,
             mass_scale=sc.mass_scale, payload_kg=sc.scene.payload_kg,
             force_bound=self.force_bound, safety_stops=self.safety_stops,
-            safety_reason=self.safety_reason)
+            safety_reason=self.safety_reason, robot=self.robot_url, dry_run=self.dry_run,
+            robot_error=self.robot_error)
 
 
 def _ellipse_dict(e) -> dict:

@@ -1,4 +1,9 @@
-"""Headless runs of a scenario: as fast as the machine allows, with metrics and logs."""
+"""Headless runs of a scenario: as fast as the machine allows (a real robot: at its own
+1 kHz), with metrics and logs.
+
+On a real robot (`robot="franka://HOST"`) the metrics of the simulator's truth (the true
+contact force, contact, tau_e's error) are None: there is none; its own figures are added
+(`robot_metrics`: missed deadlines, the compute per tick, the torque's largest rate)."""
 
 from __future__ import annotations
 
@@ -44,7 +49,42 @@ def _lowpass(x: np.ndarray, dt: float) -> np.ndarray:
     return np.array([f(row) for row in x])
 
 
+def robot_metrics(loop: Loop) -> dict:
+    """What the robot's side saw: the control ticks it ran without a fresh command
+    (`missed_deadlines`), the loop's compute per tick from read() returning to write()
+    (p50, p99, max [ms]), the largest torque rate of the logged commands [N m/s], the
+    robot's error that stopped the run (None), and its URL."""
+    compute = loop.compute_times() * 1e3
+    a = loop.log.arrays() if loop.log is not None and loop.log.n else None
+    rate = (float(np.max(np.abs(np.diff(a["tau"], axis=0)))) / loop.dt
+            if a is not None and len(a["t"]) > 1 else 0.0)
+    pct = (lambda p: float(np.percentile(compute, p))) if compute.size else (lambda p: 0.0)
+    return {"robot": loop.robot_url, "dry_run": loop.dry_run,
+            "missed_deadlines": int(loop.arm.missed_deadlines),
+            "compute_p50_ms": pct(50), "compute_p99_ms": pct(99),
+            "compute_max_ms": float(compute.max()) if compute.size else 0.0,
+            "torque_rate_max_Nm_s": rate, "robot_error": loop.robot_error}
+
+
+TRUTH_METRICS = ("force_error_final_N", "force_error_max_N", "force_error_max_filtered_N",
+                 "force_max_N", "impact_force_max_N", "first_contact_t", "contact_fraction",
+                 "contact_losses_hz", "link_contact_fraction", "tau_e_error_rms_Nm")
+
+
 def compute_metrics(loop: Loop, wall_s: float) -> dict:
+    """The run's figures; a real robot's without the simulator's truth (None)."""
+    import warnings
+
+    with warnings.catch_warnings():  # a real robot's NaN truth: its figures None below
+        warnings.simplefilter("ignore", RuntimeWarning)
+        metrics = _metrics(loop, wall_s)
+    metrics.update(robot_metrics(loop))
+    if not loop.simulated:
+        metrics.update(dict.fromkeys(TRUTH_METRICS))
+    return metrics
+
+
+def _metrics(loop: Loop, wall_s: float) -> dict:
     a = loop.log.arrays()
     sc = loop.scenario
     t = a["t"]
@@ -109,18 +149,22 @@ def compute_metrics(loop: Loop, wall_s: float) -> dict:
 
 def run(scenario: Scenario, vision: str = "render", law: str | None = None,
         duration: float | None = None, out: str | pathlib.Path | None = None,
-        readout: str = "window") -> dict:
+        readout: str = "window", robot=None, dry_run: bool = False) -> dict:
     """Run `scenario` headless; write its record (sim/record.py: log.npz, log.csv,
     events.json, frames.csv, metrics.json) to `out` if given.
 
     `readout` (rendered vision): "window" renders only the window around the last
     detection (the full frame when the marker is not in it), "full" every full frame.
+    `robot`: None the MuJoCo plant, "franka://HOST" a Franka (or a `Robot`): the robot
+    moves to the scenario's start first (not logged); a robot error or a lost connection
+    ends the run in a safe stop, and its record holds every tick up to it.
     """
     if duration is not None:
         import dataclasses
 
         scenario = dataclasses.replace(scenario, duration=float(duration))
-    loop = Loop.from_scenario(scenario, vision=vision, law=law, readout=readout)
+    loop = Loop.from_scenario(scenario, vision=vision, law=law, readout=readout,
+                              robot=robot, dry_run=dry_run)
     steps = int(round(scenario.duration / loop.dt))
     try:
         if vision == "render":  # set-up, like building the model: the renderers' GL contexts
@@ -128,14 +172,24 @@ def run(scenario: Scenario, vision: str = "render", law: str | None = None,
             if readout == "window":
                 loop.plant.render_window(0, 0, WINDOW_PX)
         tick = loop.tick
-        t0 = time.perf_counter()
-        for _ in range(steps):
-            tick()
+        if loop.simulated:
+            t0 = time.perf_counter()
+            for _ in range(steps):
+                tick()
+        else:
+            while loop.starting and loop.robot_error is None:
+                tick()
+            t0 = time.perf_counter()
+            while loop.steps < steps and loop.robot_error is None:
+                tick()
         wall = time.perf_counter() - t0
+        if loop.log.n == 0:  # the robot stopped before the scenario's first tick
+            raise RuntimeError(f"the run on {loop.robot_url} stopped before it began: "
+                               f"{loop.robot_error}")
         metrics = compute_metrics(loop, wall)
         if out is not None:
             out = pathlib.Path(out)
             save_record(loop, out, metrics)
     finally:
-        loop.plant.close()
+        loop.close()
     return metrics
