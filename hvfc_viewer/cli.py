@@ -64,14 +64,40 @@ def _range(lo: int, hi: int | None):
     return lambda key, value: number(key, value, lo, hi, integer=True)
 
 
+def _robot(url: str) -> str:
+    """--robot: franka://HOST, with pylibfranka installed (else what to install)."""
+    from .rig.backend import parse_robot_url
+    from .rig.franka import INSTALL_HINT
+
+    try:
+        parse_robot_url(url)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc).removeprefix("--robot: ")) from None
+    try:
+        import pylibfranka  # noqa: F401
+    except ImportError:
+        raise argparse.ArgumentTypeError(f"a Franka needs pylibfranka: {INSTALL_HINT}") from None
+    return url
+
+
 def _run(args: argparse.Namespace) -> int:
+    from .rig.device import DeviceError
     from .sim.runner import run
     from .sim.scenario import load_scenario
 
     scenario = load_scenario(args.scenario)
-    metrics = run(scenario, vision=args.vision, law=args.law, duration=args.duration,
-                  out=args.out, readout=args.readout)
+    try:
+        metrics = run(scenario, vision=args.vision, law=args.law, duration=args.duration,
+                      out=args.out, readout=args.readout, robot=args.robot,
+                      dry_run=args.dry_run)
+    except (DeviceError, RuntimeError) as exc:  # no robot there, or stopped at once
+        print(f"hvfc run: {exc}", file=sys.stderr)
+        return 1
     print(json.dumps(metrics))
+    if metrics["robot_error"] is not None:
+        print(f"hvfc run: safe stop: {metrics['robot_error']}; the record holds the run up "
+              f"to it", file=sys.stderr)
+        return 1
     if metrics["simulation_unstable"] is not None:
         print(f"hvfc run: the simulation went unstable ({metrics['simulation_unstable']}); "
               f"the plant froze there and the run is reported as diverged", file=sys.stderr)
@@ -167,7 +193,7 @@ def _serve(args: argparse.Namespace) -> int:
     if warning:
         print(warning, file=sys.stderr, flush=True)
     serve(scenario_path=args.scenario, host=args.host, port=args.port,
-          records_root=args.records)
+          records_root=args.records, robot=args.robot, dry_run=args.dry_run)
     return 0
 
 
@@ -237,6 +263,14 @@ def _law(name: str) -> str:
     return name
 
 
+def _robot_flags(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--robot", type=_robot, default=None, metavar="franka://HOST",
+                        help="run on a Franka through libfranka (the [franka] extra) instead "
+                             "of the MuJoCo plant; docs/franka.md")
+    parser.add_argument("--dry-run", action="store_true",
+                        help="with --robot: connect, read and show the robot, command nothing")
+
+
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="hvfc", description=__doc__.splitlines()[0])
     ap.add_argument("--version", action="version", version=f"%(prog)s {_version()}")
@@ -254,6 +288,7 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--duration", type=_flag(_duration), default=None,
                    help="[s] simulated, at most 3600 (the scenario's duration key)")
     r.add_argument("--out", default=None, help="folder for metrics.json, log.npz, log.csv")
+    _robot_flags(r)
     r.set_defaults(func=_run)
     e = sub.add_parser("experiment", help="the paper's experiments: figures, metrics, a report",
                        description="case1: the ellipse with friction, HVFC and PVFC (Fig. 4); "
@@ -298,6 +333,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="0 to 65535 (0: any free port; a busy one moves to the next)")
     s.add_argument("--records", default="records", metavar="DIR",
                    help="where the page's record button writes records (default: records)")
+    _robot_flags(s)
     s.set_defaults(func=_serve)
     rp = sub.add_parser("replay", help="replay a record in the browser",
                         description="A record is a run's folder (hvfc run --out DIR, hvfc "
