@@ -20,6 +20,15 @@ fewer images, the loop keeps real time).
 Pacing: simulated time follows wall-clock time. When the machine cannot keep up, the
 runner drops the deficit (it runs slower than real time instead of bursting to catch up)
 and says so in `Published.behind`.
+
+A real robot (the loop's `rig`) paces itself: its read() blocks until its next control
+tick, so the runner never sleeps between ticks; while paused it goes on with
+`Loop.hold_tick` (the robot held by gravity compensation and joint damping, never left
+without a command); once the robot has stopped (`Loop.robot_error`: a reflex, a lost
+connection) it only applies commands (reset recovers the robot) and publishes. The
+display frames are rendered on the loop's thread (a full frame ~10 ms on a CPU): on a
+real robot the robot counts those ticks as missed (`missed_deadlines`); a page that asks
+for no frame costs it nothing.
 """
 
 from __future__ import annotations
@@ -108,10 +117,10 @@ class RealtimeRunner:
     def stop(self, timeout: float = 5.0) -> None:
         self._stop.set()
         if self._thread is not None:
-            self._thread.join(timeout)  # the thread closes the plant's renderers itself
+            self._thread.join(timeout)  # the thread closes the loop (renderers, robot)
             self._thread = None
         else:
-            self.loop.plant.close()
+            self.loop.close()
 
     @property
     def alive(self) -> bool:
@@ -143,10 +152,14 @@ class RealtimeRunner:
     def grab(self, link: str, gizmo_world: np.ndarray | None) -> None:
         """Spring from the gizmo to `link`'s grab point; None releases it (force 0). Its
         force is at most DISTURBANCE_MAX_N (`Published.push_clipped` says when it is
-        clipped); a position that is not 3 finite numbers is refused (`errors`)."""
+        clipped); a position that is not 3 finite numbers is refused (`errors`), and so is
+        any push on a real robot (the gizmo pushes the simulated arm)."""
         pos = None if gizmo_world is None else np.array(gizmo_world, float)
 
         def do(loop: Loop) -> None:
+            if loop.rig is not None and pos is not None:
+                raise ValueError("gizmo: a push acts on the simulated arm only, not on "
+                                 f"the robot at {loop.robot_url}")
             if pos is None:
                 self._spring = None
                 loop.plant.set_disturbance(None)
@@ -246,9 +259,34 @@ class RealtimeRunner:
 
     def _run(self) -> None:
         try:
-            self._run_paced()
+            if self.loop.rig is not None:
+                self._run_robot()
+            else:
+                self._run_paced()
         finally:  # GL contexts belong to the thread that made them: close them here
-            self.loop.plant.close()
+            self.loop.close()
+
+    def _run_robot(self) -> None:
+        """A real robot's loop: at the robot's pace (its read() blocks), held while paused,
+        idle (commands and publications only) once the robot has stopped."""
+        loop = self.loop
+        next_publish = time.perf_counter()
+        while not self._stop.is_set():
+            idle = loop.robot_error is not None
+            if idle:
+                loop.apply_commands()  # reset: the robot's recovery
+                time.sleep(0.01)
+            elif self._paused:
+                loop.hold_tick()
+            else:
+                loop.tick()
+            now = time.perf_counter()
+            if now >= next_publish:
+                self._rtf_samples.append((now, loop.plant.time))
+                while self._rtf_samples and now - self._rtf_samples[0][0] > RTF_WINDOW:
+                    self._rtf_samples.popleft()
+                self._publish(now)
+                next_publish = now + self.publish_period
 
     def _run_paced(self) -> None:
         loop = self.loop

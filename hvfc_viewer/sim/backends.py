@@ -9,17 +9,54 @@ scenario's `[camera]` pose) still renders the plant that follows the robot.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from ..rig.backend import WristForce, open_franka
 from ..rig.camera import PinholeCamera
 from ..rig.device import Robot
 from ..rig.plant import Plant
+from ..rig.reach import TargetAdmission
 from ..rig.robot import PandaModel
 from ..rig.scene import ConfigError
 from ..rig.sim_robot import SimRobot
+from .controller import Controller
+from .events import RunLog
 from .scenario import Scenario
-from .sensing import RigSources
+from .sensing import RigSources, Sensing
+from .targets import check_targets
+
+
+def build_loop(cls, scenario: Scenario, vision: str, law: str | None, plant: Plant | None,
+               log: bool, readout: str, robot: str | Robot | None, dry_run: bool):
+    """`cls` (the Loop) of `scenario` with its parts (`Loop.from_scenario`)."""
+    plant = plant or Plant(scenario.scene)
+    model = PandaModel(mass_scale=scenario.mass_scale)  # the controller's model
+    arm, sources, device_camera = open_backend(scenario, plant, model, robot, dry_run)
+    try:
+        # the camera model: a real camera's calibration, else the scene's (exact)
+        camera = device_camera or PinholeCamera.from_config(scenario.scene.camera)
+        # Target admission (rig/reach.py), with a model of its own: a scenario's targets are
+        # checked here; the page checks each click with it.
+        admission = TargetAdmission(scenario.scene, camera)
+        check_targets(scenario, admission)
+        sensing = Sensing(scenario, plant, camera, plant.dt, vision, readout, sources)
+        capacity = int(math.ceil(scenario.duration / plant.dt)) + 2 if log else None
+        holder: list = []
+        runlog = RunLog(lambda: (float(plant.data.time), holder[0].steps if holder else 0),
+                        plant.dt, capacity)
+        controller = Controller(scenario, model, camera, plant.dt, runlog.note, law)
+        loop = cls(scenario, plant, model, camera, admission, sensing, controller, runlog,
+                   arm, robot if isinstance(robot, str) else "mujoco")
+    except BaseException:
+        if sources is not None:
+            arm.close()
+            sources.close()
+        raise
+    holder.append(loop)
+    return loop
+
 
 SIMULATED_ONLY = ("disturbances", "occlusions", "surface_motions")  # scenario fields
 

@@ -14,6 +14,7 @@ import numpy as np
 
 from .log import ROW_WIDTH, Log
 
+TIMED_TICKS = 1 << 16  # the loop's compute per tick is kept for this many last ticks
 RECORD_CHUNK_S = 60.0  # [s] a page record's log grows by this much at a time
 Clock = Callable[[], "tuple[float, int]"]  # (the plant's time [s], the loop's tick)
 
@@ -71,3 +72,24 @@ class RunLog:
         """A reset: a headless run's log starts again (a recording goes on)."""
         if self.log is not None and not self.recording:
             self.log.n = 0
+
+
+class TickTimes:
+    """The loop's own compute per tick [s] (a robot's read() returned to its write()), for
+    the run's metrics: the last TIMED_TICKS ticks' (65 s at 1 kHz)."""
+
+    def __init__(self) -> None:
+        self._s = np.zeros(TIMED_TICKS)
+        self.ticks = 0  # timed so far
+
+    def add(self, seconds: float) -> None:
+        self._s[self.ticks % TIMED_TICKS] = seconds
+        self.ticks += 1
+
+    def times(self) -> np.ndarray:
+        """[s] oldest first."""
+        n = self.ticks
+        if n <= TIMED_TICKS:
+            return self._s[:n].copy()
+        k = n % TIMED_TICKS
+        return np.concatenate([self._s[k:], self._s[:k]])

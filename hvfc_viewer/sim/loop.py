@@ -6,13 +6,10 @@
     tau --> robot.write(); the tick's row --> the run's log (events, frames: `events.RunLog`)
 
 The robot (rig/device.py `Robot`) is the MuJoCo plant (`SimRobot`, the default) or a real
-Franka (`FrankaRobot`, `robot="franka://HOST"`), and nothing above it knows which. On a
-real robot the plant FOLLOWS the measured posture (never stepped: the page draws it, the
-virtual camera renders and projects it), the log's truth columns (F_e_true, tau_e_true,
-contact, link_contact) are NaN, the scenario's time starts once the robot has moved to
-the scenario's start posture (`rig.backend.PostureMove`), and a robot error (a reflex, a
-lost connection) or a stalled loop is a safe stop naming it (`robot_error`), the robot
-left alone until `reset` (which runs its error recovery and the move again).
+Franka (`robot="franka://HOST"`); nothing above it knows which. On a real robot the plant
+follows it (`real_rig.RealRig`: the page draws it, the virtual camera sees it), the log's
+truth columns are NaN, and a robot error (a reflex, a lost connection) is a safe stop
+naming it (`robot_error`): the robot is left alone until `reset` recovers it.
 
 The loop owns the plant and its parts (`Loop.from_scenario` builds them); other threads
 talk to it through `submit(command)`: a command is a function of the loop, applied at the
@@ -27,35 +24,31 @@ after the law (`control.safety`).
 from __future__ import annotations
 
 import collections
-import math
 import time
 from collections.abc import Callable
 
 import numpy as np
 
-from ..rig.backend import PostureMove
 from ..rig.camera import PinholeCamera
 from ..rig.device import DeviceError, Robot
 from ..rig.plant import Plant
 from ..rig.reach import TargetAdmission
 from ..rig.robot import TOOL_OFFSET, TOOL_PARENT_FRAME, PandaModel
-from .backends import open_backend
+from ..rig.sim_robot import SimRobot
+from .backends import build_loop
 from .controller import Controller
-from .events import RunLog
+from .events import RunLog, TickTimes
 from .faults import surface_velocity
 from .log import ROW_WIDTH, column
+from .real_rig import RealRig
 from .scenario import Scenario
-from .sensing import READOUTS, VISION_MODES, WINDOW_PX, RigSources, Sensing
+from .sensing import READOUTS, VISION_MODES, WINDOW_PX, Sensing
 from .snapshot import LIMIT_NAMES, Snapshot
-from .targets import check_targets
 
 __all__ = ["READOUTS", "VISION_MODES", "WINDOW_PX", "Loop"]
 
 Command = Callable[["Loop"], None]
 _STILL = np.zeros(2)  # [px/s] a fixed target's velocity
-COMPUTE_TICKS = 1 << 16  # the loop's compute per tick is kept for this many last ticks
-STALL_TICKS = 50  # a real robot's control ticks missed at once: the loop stalled, a safe stop
-MOVE_TIMEOUT = 10.0  # [s] the move to the start posture may take this much longer than planned
 (_T, _P_MEAS, _P_TRUE, _Q, _P_D, _F_E, _F_D, _TAU_H, _TAU, _ZETA, _V, _CONTACT, _W, _SAFETY,
  _F_E_TRUE, _TAU_E_TRUE, _SURFACE, _LINK_CONTACT) = (
     column(k) for k in ("t", "p_meas", "p_true", "q", "p_d", "F_e", "F_d", "tau_h", "tau",
@@ -71,23 +64,23 @@ class Loop:
                  camera: PinholeCamera, admission: TargetAdmission, sensing: Sensing,
                  controller: Controller, runlog: RunLog, arm: Robot | None = None,
                  robot_url: str = "mujoco") -> None:
-        """`arm`: the robot the loop reads and commands (default: the plant's `SimRobot`);
-        `robot_url` says which, for the record. (`robot` is the controller's model.)"""
-        from ..rig.sim_robot import SimRobot
-
+        """`arm`: the robot read and commanded (default: the plant's `SimRobot`), named by
+        `robot_url` in the record. (`robot` is the controller's model.)"""
         self.scenario, self.plant, self.robot, self.camera = scenario, plant, model, camera
         self.admission, self.sensing, self.controller = admission, sensing, controller
-        self.runlog = runlog
+        self.runlog, self.robot_url = runlog, robot_url
         self.arm: Robot = arm if arm is not None else SimRobot(plant)
-        self.robot_url = robot_url
-        self.simulated = bool(getattr(self.arm, "simulated", False))
+        self.simulated = isinstance(self.arm, SimRobot)
         self.dry_run = bool(getattr(self.arm, "dry_run", False))
         self.dt = plant.dt if self.simulated else self.arm.dt
         self._row = np.full(ROW_WIDTH, np.nan)  # when there is no log
         self._commands: collections.deque[Command] = collections.deque()
-        self.compute_s = np.zeros(COMPUTE_TICKS)  # [s] from read() returning to write()
-        self.compute_ticks = 0  # ticks timed so far (the newest at compute_ticks - 1)
+        self.compute = TickTimes()  # [s] each tick's, from read() returning to write()
         self.robot_error: str | None = None  # the robot's error that stopped the loop
+        self.rig = None if self.simulated else RealRig(
+            self.arm, plant, model, camera, scenario.scene.q0,
+            start=lambda q, dq: self._start(q, dq, note=True), stop=self._robot_stopped,
+            safe_stop=self._safe_stop)
         self.steps = 0
         self.reset(note=False)
         self._note_start()
@@ -101,46 +94,13 @@ class Loop:
         headless run), or only while recording (the page). `law`: the scenario's if None.
         `robot`: None the MuJoCo plant; "franka://HOST" a Franka (`dry_run`: read and
         shown, never commanded), or a `Robot` made already."""
-        plant = plant or Plant(scenario.scene)
-        model = PandaModel(mass_scale=scenario.mass_scale)  # the controller's model
-        arm, sources, device_camera = open_backend(scenario, plant, model, robot, dry_run)
-        try:
-            return cls._build(scenario, vision, law, plant, log, readout, model, arm,
-                              sources, device_camera,
-                              robot if isinstance(robot, str) else "mujoco")
-        except BaseException:
-            if sources is not None:
-                arm.close()
-                sources.close()
-            raise
-
-    @classmethod
-    def _build(cls, scenario, vision, law, plant, log, readout, model, arm,
-               sources: RigSources | None, device_camera, robot_url: str) -> Loop:
-        # the camera model: a real camera's calibration, else the scene's (exact)
-        camera = device_camera or PinholeCamera.from_config(scenario.scene.camera)
-        # Target admission (rig/reach.py), with a model of its own: a scenario's targets are
-        # checked here; the page checks each click with it.
-        admission = TargetAdmission(scenario.scene, camera)
-        check_targets(scenario, admission)
-        sensing = Sensing(scenario, plant, camera, plant.dt, vision, readout, sources)
-        capacity = int(math.ceil(scenario.duration / plant.dt)) + 2 if log else None
-        holder: list[Loop] = []
-        runlog = RunLog(lambda: (float(plant.data.time), holder[0].steps if holder else 0),
-                        plant.dt, capacity)
-        controller = Controller(scenario, model, camera, plant.dt, runlog.note, law)
-        loop = cls(scenario, plant, model, camera, admission, sensing, controller, runlog,
-                   arm, robot_url)
-        holder.append(loop)
-        return loop
+        return build_loop(cls, scenario, vision, law, plant, log, readout, robot, dry_run)
 
     def close(self) -> None:
-        """Let go of the robot (a real one finishes its motion) and the rig's sensors; the
-        plant's renderers closed (on the thread that made them)."""
-        if not self.simulated:
+        """Let go of the robot (a real one ends its motion), its sensors, the renderers."""
+        if self.rig is not None:
             self.arm.close()
-            if self.sensing.sources is not None:
-                self.sensing.sources.close()
+            self.sensing.sources.close()
         self.plant.close()
 
     # -- the parts' faces -----------------------------------------------------------------
@@ -250,14 +210,11 @@ class Loop:
         A real robot: its error recovered first (DeviceError if it cannot be), then moved
         to the scenario's start posture by the next ticks (a dry run starts where it is)."""
         self.plant.reset()
-        if not self.simulated:
+        if self.rig is not None:
             if self.robot_error is not None:
                 self.arm.recover()
                 self.robot_error = None
-            self._move: PostureMove | None = None
-            self._awaiting_start = True  # the next tick plans the move from where it is
-            self._missed_seen = self.arm.missed_deadlines
-            self._t0 = 0.0
+            self.rig.reset()
         self._start(self.plant.data.qpos, self.plant.data.qvel, note)
 
     def _start(self, q: np.ndarray, dq: np.ndarray, note: bool) -> None:
@@ -296,7 +253,7 @@ class Loop:
         if v is not None:
             self.plant.set_surface_offset(self.plant.surface_offset() + v * self.dt)
 
-    # -- a real robot's start, stop and pause -------------------------------------------------
+    # -- a real robot's stop and pause ---------------------------------------------------
     def _robot_stopped(self, message: str) -> None:
         """The robot stopped (its error, a lost connection): a safe stop naming it; the
         loop leaves the robot alone until `reset`."""
@@ -308,68 +265,20 @@ class Loop:
             self._stopped_seen = True
             self.note("safe_stop", reason=self.safety_reason)
 
-    def _real_time(self, state) -> float | None:
-        """A real robot's tick before the law: the plant follows it; the move to the start
-        posture (None then: the tick is done), else the scenario's time [s]."""
-        arm = self.arm
-        if self._awaiting_start:
-            self._awaiting_start = False
-            if self.dry_run:  # never commanded: the scenario starts where the robot is
-                self._t0 = state.t
-                self._start(state.q, state.dq, note=False)
-            else:
-                self._move = PostureMove(state.q, self.scenario.scene.q0)
-                self._t0 = state.t
-        missed = arm.missed_deadlines - self._missed_seen
-        self._missed_seen = arm.missed_deadlines
-        if missed > STALL_TICKS:
-            self._safe_stop(f"the loop stalled: {missed} of the robot's control ticks "
-                            f"({missed * self.dt * 1e3:.0f} ms) passed without a command")
-        t = state.t - self._t0
-        self.plant.follow(t, state.q, state.dq)
-        if self._move is None:
-            return t
-        move = self._move
-        terms = self.robot.terms(state.q, state.dq)
-        tau = move.torque(t, state.q, state.dq, terms.g)
-        try:
-            arm.write(tau)
-        except DeviceError as exc:
-            self._robot_stopped(str(exc))
-            return None
-        row = self._row  # the page's view of the move: no law, no log
-        p = self.camera.pixel(terms.x)
-        row[:] = 0.0
-        row[_T], row[_Q], row[_P_TRUE], row[_P_D], row[_TAU] = t - move.duration, state.q, p, p, tau
-        self._tick_state = (row, terms, None, None)
-        if move.done(t, state.q):  # there: the scenario starts with the next tick
-            self._move = None
-            self._t0 = state.t + self.dt
-            self._start(state.q, state.dq, note=True)
-        elif t > move.duration + MOVE_TIMEOUT:
-            self._robot_stopped(f"start_posture_not_reached: the robot is "
-                                f"{float(np.max(np.abs(state.q - move.q1))):.3f} rad from the "
-                                f"scenario's start posture {MOVE_TIMEOUT:g} s after its move")
-        return None
-
     @property
     def starting(self) -> bool:
         """A real robot is on its way to the scenario's start posture."""
-        return not self.simulated and (self._awaiting_start or self._move is not None)
+        return self.rig is not None and self.rig.starting
 
     def hold_tick(self) -> None:
-        """A paused tick: the robot read, followed and held (gravity compensation and joint
-        damping, `Robot.hold`); the law's state unchanged. (The page's pause on a real robot,
-        which must hear from the loop every tick.)"""
+        """The page's pause on a real robot (it must hear from the loop every tick): read,
+        followed, held (`Robot.hold`: gravity and joint damping), the law's state kept."""
         if self._commands:
             self.apply_commands()
-        if self.robot_error is not None:
+        if self.robot_error is not None or self.rig is None:
             return
         try:
-            state = self.arm.read()
-            if not self.simulated:
-                self.plant.follow(state.t - self._t0, state.q, state.dq)
-            self.arm.hold()
+            self.rig.hold()
         except DeviceError as exc:
             self._robot_stopped(str(exc))
 
@@ -392,11 +301,12 @@ class Loop:
             self._robot_stopped(str(exc))
             return
         began = time.perf_counter()
-        if self.simulated:
+        if self.rig is None:
             t = state.t
         else:
-            t = self._real_time(state)
+            t, moving = self.rig.before_law(state, self._row, self.dt)
             if t is None:
+                self._tick_state = moving or self._tick_state
                 return
         q, dq = state.q, state.dq
         terms = self.robot.terms(q, dq)
@@ -414,9 +324,7 @@ class Loop:
         log = self.runlog.log
         row = log.next_row() if log is not None else self._row
         tau = controller.step(t, terms, q, dq, p, seen, F_e, tau_e, p_d, dp_d, row)
-        k = self.compute_ticks
-        self.compute_s[k % COMPUTE_TICKS] = time.perf_counter() - began
-        self.compute_ticks = k + 1
+        self.compute.add(time.perf_counter() - began)
         failed = None
         try:
             if self.dry_run:
@@ -447,15 +355,6 @@ class Loop:
         if controller.stopped and not self._stopped_seen:
             self._stopped_seen = True
             self.note("safe_stop", reason=self.safety_reason)
-
-    def compute_times(self) -> np.ndarray:
-        """[s] the loop's compute per tick (read() returned to write()), the last
-        COMPUTE_TICKS ticks' at most, oldest first."""
-        n = self.compute_ticks
-        if n <= COMPUTE_TICKS:
-            return self.compute_s[:n].copy()
-        k = n % COMPUTE_TICKS
-        return np.concatenate([self.compute_s[k:], self.compute_s[:k]])
 
     def snapshot(self) -> Snapshot | None:
         """A summary of the last tick (built on demand, so the 1 kHz tick stays lean)."""

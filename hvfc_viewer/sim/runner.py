@@ -54,7 +54,7 @@ def robot_metrics(loop: Loop) -> dict:
     (`missed_deadlines`), the loop's compute per tick from read() returning to write()
     (p50, p99, max [ms]), the largest torque rate of the logged commands [N m/s], the
     robot's error that stopped the run (None), and its URL."""
-    compute = loop.compute_times() * 1e3
+    compute = loop.compute.times() * 1e3
     a = loop.log.arrays() if loop.log is not None and loop.log.n else None
     rate = (float(np.max(np.abs(np.diff(a["tau"], axis=0)))) / loop.dt
             if a is not None and len(a["t"]) > 1 else 0.0)
