@@ -39,6 +39,7 @@ nav:
       - Headless runs: headless.md
       - Sweeps: sweeps.md
       - Records and replay: records.md
+      - Examples: examples.md
   - What it shows:
       - The paper's experiments: experiments.md
       - The extended law: extended.md
@@ -85,6 +86,9 @@ markdown_extensions:
       permalink: true
   - pymdownx.details
   - pymdownx.superfences
+  - pymdownx.snippets:            # --8<-- "examples/01_headless_run.py" in docs/examples.md
+      base_path: [!relative $config_dir]
+      check_paths: true           # a missing file fails the build
 
 validation:
   omitted_files: warn
