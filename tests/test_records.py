@@ -177,7 +177,8 @@ def test_csv_export_holds_the_numbers_of_log_npz(headless, tmp_path):
     assert r.returncode == 0, r.stderr
     assert json.loads(r.stdout.splitlines()[-1])["csv"] == str(tmp_path / "log.csv")
     header = (tmp_path / "log.csv").read_text().splitlines()[0]
-    assert header == (folder / "log.csv").read_text().splitlines()[0]
+    from hvfc_viewer.study.export import csv_header_with_units
+    assert header == ",".join(csv_header_with_units())  # log.csv's names with their units
     rows = np.loadtxt(tmp_path / "log.csv", delimiter=",", skiprows=1)
     with np.load(folder / "log.npz") as z:
         c = 0
