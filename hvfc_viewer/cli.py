@@ -1,8 +1,10 @@
-"""The `hvfc` command: `hvfc run SCENARIO ...` (headless), `hvfc serve` (the web app),
-`hvfc scenarios` (the shipped scenario names), `hvfc experiment case1|case2|contact|all`
-(the paper's experiments: figures, metrics and a report), `hvfc sweep SPEC ...` (many runs),
-`hvfc replay RECORD` (a recorded run in the browser), `hvfc export RECORD --csv FILE |
---rerun FILE.rrd` (a record for other tools).
+"""The `hvfc` command: runs, the browser page, experiments, sweeps, replays and exports.
+
+`hvfc run SCENARIO ...` (headless), `hvfc serve` (the web app), `hvfc scenarios` (the
+shipped scenario names), `hvfc experiment CASE` (the paper's experiments: figures, metrics
+and a report), `hvfc sweep SPEC ...` (many runs), `hvfc replay RECORD` (a recorded run in
+the browser), `hvfc export RECORD --csv FILE | --rerun FILE.rrd | --mp4 FILE.mp4` (a record
+for other tools).
 
 A SCENARIO is a shipped scenario's name (`hvfc scenarios` lists them) or a TOML file.
 """
@@ -10,6 +12,7 @@ A SCENARIO is a shipped scenario's name (`hvfc scenarios` lists them) or a TOML 
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import os
 import sys
@@ -266,28 +269,59 @@ def _law(name: str) -> str:
 def _robot_flags(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--robot", type=_robot, default=None, metavar="franka://HOST",
                         help="run on a Franka through libfranka (the [franka] extra) instead "
-                             "of the MuJoCo plant; docs/franka.md")
+                             "of the MuJoCo plant; docs/franka.md (default: the MuJoCo plant)")
     parser.add_argument("--dry-run", action="store_true",
                         help="with --robot: connect, read and show the robot, command nothing")
 
 
+SHIPPED_SWEEPS = "{shipped sweeps}"  # in a help text: the shipped sweep specs' names
+
+
+class HelpFormatter(argparse.HelpFormatter):
+    """Each option's help with its default, "(default: X)", unless the help says it (a
+    default of None must: what happens without the flag), "(default: off)" for a switch,
+    "(required)" for a required option; SHIPPED_SWEEPS replaced by the names of the files
+    in assets/sweeps/ (looked up only when the help is shown)."""
+
+    def _get_help_string(self, action: argparse.Action) -> str:
+        text = action.help or ""
+        if SHIPPED_SWEEPS in text:
+            from .study.sweep_spec import shipped_sweeps
+
+            text = text.replace(SHIPPED_SWEEPS, ", ".join(shipped_sweeps()))
+        if not action.option_strings or action.default is argparse.SUPPRESS \
+                or "default" in text:
+            return text
+        if action.required:
+            return f"{text} (required)"
+        if action.default is False and action.nargs == 0:
+            return f"{text} (default: off)"
+        if action.default is not None:
+            return f"{text} (default: %(default)s)"
+        return text
+
+
 def build_parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(prog="hvfc", description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(prog="hvfc", description=__doc__.split("\n\n")[0],
+                                 formatter_class=HelpFormatter)
     ap.add_argument("--version", action="version", version=f"%(prog)s {_version()}")
-    sub = ap.add_subparsers(dest="command", required=True)
+    sub = ap.add_subparsers(dest="command", required=True, parser_class=functools.partial(
+        argparse.ArgumentParser, formatter_class=HelpFormatter))
     r = sub.add_parser("run", help="run a scenario headless, as fast as possible")
     r.add_argument("scenario", help="a shipped scenario's name (hvfc scenarios) or a TOML file")
     r.add_argument("--law", type=_law, default=None,
                    help="override the scenario's controller.law: hvfc, pvfc, extended, or "
-                        "your own law as package.module:Class or path/to/file.py:Class")
+                        "your own law as package.module:Class or path/to/file.py:Class "
+                        "(default: the scenario's)")
     r.add_argument("--vision", choices=("render", "project"), default="render",
                    help="render: OpenCV on the rendered image; project: exact projection")
     r.add_argument("--readout", choices=("window", "full"), default="window",
                    help="rendered vision: render only the window around the last detection "
                         "(the full frame when the marker is not in it), or every full frame")
     r.add_argument("--duration", type=_flag(_duration), default=None,
-                   help="[s] simulated, at most 3600 (the scenario's duration key)")
-    r.add_argument("--out", default=None, help="folder for metrics.json, log.npz, log.csv")
+                   help="[s] simulated, at most 3600 (default: the scenario's duration key)")
+    r.add_argument("--out", default=None, help="folder for metrics.json, log.npz, log.csv "
+                                               "(default: none, no record written)")
     _robot_flags(r)
     r.set_defaults(func=_run)
     e = sub.add_parser("experiment", help="the paper's experiments: figures, metrics, a report",
@@ -298,7 +332,7 @@ def build_parser() -> argparse.ArgumentParser:
                                    "paper's claim holds; all: "
                                    "the four and OUT/report.md with the paper's bounds "
                                    "beside ours.")
-    e.add_argument("case", choices=EXPERIMENTS)
+    e.add_argument("case", choices=EXPERIMENTS, help="the experiment (see above)")
     e.add_argument("--out", default=None,
                    help="folder for the figures, metrics.json and each run's log "
                         "(default: experiments/CASE, or experiments for all)")
@@ -309,8 +343,8 @@ def build_parser() -> argparse.ArgumentParser:
                         "exact projection (contact always uses project)")
     e.set_defaults(func=_experiment)
     w = sub.add_parser("sweep", help="run a sweep spec: many cases, each law, on N workers")
-    w.add_argument("spec", help="a sweep spec TOML file, or a shipped one's name: slopes, "
-                                     "gains, friction (assets/sweeps/)")
+    w.add_argument("spec", help="a sweep spec TOML file, or a shipped one's name: "
+                                f"{SHIPPED_SWEEPS} (assets/sweeps/)")
     w.add_argument("--out", required=True,
                    help="folder for results.csv, summary.md and the figures")
     w.add_argument("--workers", type=_flag(_range(1, WORKERS_MAX), integer=True), default=2,
@@ -319,7 +353,8 @@ def build_parser() -> argparse.ArgumentParser:
     w.add_argument("--engine", choices=("process", "ray"), default="process",
                    help="process: a local process pool; ray: Ray tasks (the [cluster] extra)")
     w.add_argument("--address", default=None,
-                   help="with --engine ray: an existing Ray cluster's address")
+                   help="with --engine ray: an existing Ray cluster's address (default: a "
+                        "local Ray started here)")
     w.add_argument("--resume", action="store_true",
                    help="skip the cases already in OUT/results.csv")
     w.set_defaults(func=_sweep)
@@ -330,7 +365,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="address to listen on (default: loopback only; another prints a "
                         "warning: anyone who can reach it can steer the robot)")
     s.add_argument("--port", type=_flag(_range(*PORT_RANGE), integer=True), default=8080,
-                   help="0 to 65535 (0: any free port; a busy one moves to the next)")
+                   help="port to listen on, 0 to 65535 (0: any free port; a busy one moves to "
+                        "the next)")
     s.add_argument("--records", default="records", metavar="DIR",
                    help="where the page's record button writes records (default: records)")
     _robot_flags(s)
@@ -344,20 +380,21 @@ def build_parser() -> argparse.ArgumentParser:
     rp.add_argument("--host", default="127.0.0.1",
                     help="address to listen on (default: loopback only)")
     rp.add_argument("--port", type=_flag(_range(*PORT_RANGE), integer=True), default=8080,
-                    help="0 to 65535 (0: any free port)")
+                    help="port to listen on, 0 to 65535 (0: any free port)")
     rp.set_defaults(func=_replay)
     x = sub.add_parser("export", help="a record as CSV, a Rerun recording (.rrd) or a video")
     x.add_argument("record", help="a record's folder")
     x.add_argument("--csv", default=None, metavar="FILE",
-                   help="the 1 kHz log as CSV (the numbers of log.npz, 17 digits)")
+                   help="the 1 kHz log as CSV, each column's unit in its name (the numbers "
+                        "of log.npz, 17 digits; default: none)")
     x.add_argument("--rerun", default=None, metavar="FILE.rrd",
                    help="a Rerun recording (the [rerun] extra: pip install "
-                        "'hvfc_viewer[rerun]')")
+                        "'hvfc_viewer[rerun]'; default: none)")
     x.add_argument("--frame-stride", type=_flag(_range(1, None), integer=True), default=2,
                    help="--rerun: an image every N camera frames (default 2)")
     x.add_argument("--mp4", default=None, metavar="FILE.mp4",
                    help="an H.264 video of the record (the [video] extra: pip install "
-                        "'hvfc_viewer[video]')")
+                        "'hvfc_viewer[video]'; default: none)")
     x.add_argument("--view", choices=("camera", "3d"), default="camera",
                    help="--mp4: the camera's image with its marks, or the rig from a fixed "
                         "3D viewpoint (default: camera)")
