@@ -230,7 +230,9 @@ def test_a_bad_spec_entry_fails_naming_the_key_and_value(tmp_path, body, message
 @pytest.mark.parametrize("head, message", [
     ('base = "nowhere.toml"', "base: 'nowhere.toml' is neither a file (relative to the spec) "
                               "nor a shipped scenario; shipped: case1_ellipse, case2_push"),
-    ('base = "default"\nlaws = ["hvfc", "extended_typo"]', "laws: 'extended_typo' is not a law"),
+    ('base = "default"\nlaws = ["hvfc", "extended_typo"]',
+     "laws: law: expected one of ('hvfc', 'pvfc', 'extended') or 'package.module:Class', "
+     "got 'extended_typo'"),
     ('base = "default"\nvision = "camera"', "vision: expected one of ('render', 'project')"),
     ('base = "default"\nduration = -1.0', "duration: must be > 0.0, got -1.0"),
     ('base = "default"\nworkers = 2', "unknown key 'workers'; valid keys: base, laws"),

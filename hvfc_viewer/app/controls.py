@@ -18,7 +18,7 @@ import numpy as np
 import viser
 
 from ..control.law import F_D_RANGE, GAIN_MAX, PAPER_GAINS, Gains
-from ..control.layout import LAW_NAMES
+from ..control.laws import available_laws
 from ..rig.scene import ConfigError
 from ..sim.loop import Loop
 from ..sim.scenario import TargetConfig
@@ -86,7 +86,11 @@ class Controls:
         # room for each browser's own view controls, between the legend and the rest
         self.view_order = self.legend.order + 0.5
         with gui.add_folder("Run"):
-            self.law = gui.add_dropdown("law", LAW_NAMES, initial_value=loop.law_name)
+            # the built-in laws, the installed packages' (entry points), and the scenario's
+            # own law if it is a user's (control/laws.py)
+            laws = available_laws()
+            laws += (loop.law_name,) if loop.law_name not in laws else ()
+            self.law = gui.add_dropdown("law", laws, initial_value=loop.law_name)
             self.mode = gui.add_dropdown("target", ("click", "ellipse"),
                                          initial_value="ellipse" if loop.ellipse else "click")
             self._pause = gui.add_button("pause")
@@ -203,7 +207,7 @@ class Controls:
         return float(getattr(g, name)[0])
 
     async def _on_law(self, _event=None) -> None:
-        law = self.law.value  # (one of LAW_NAMES: the input funnel)
+        law = self.law.value  # (one of the dropdown's options: the input funnel)
         self.runner.submit(lambda loop: setattr(loop, "law_name", law))
 
     async def _on_mode(self, event=None) -> None:

@@ -42,13 +42,15 @@ from dataclasses import dataclass
 import numpy as np
 import tomllib
 
-from ..control.law import LAW_NAMES
+from ..control.api import LawError
+from ..control.laws import BUILTIN_LAWS, resolve_law
 from ..paths import ASSETS_DIR
 from ..rig.scene import ConfigError, number
 from ..sim.loop import VISION_MODES
 from ..sim.scenario import shipped_scenarios
 from .sweep_checks import StartChecks
 
+BUILTIN = tuple(BUILTIN_LAWS)
 SPEC_KEYS = ("base", "laws", "vision", "duration", "set", "grid", "random")
 SWEEPS_DIR = ASSETS_DIR / "sweeps"  # the shipped specs: slopes, gains, friction
 SUCCESS_PIXEL_PX = 1.0  # [px] a run succeeds with a final pixel error below this,
@@ -275,10 +277,13 @@ def spec_from_raw(raw: dict, path: pathlib.Path) -> SweepSpec:
 
     laws = raw.get("laws", ["hvfc"])
     if not isinstance(laws, list) or not laws:
-        raise ConfigError(f"{path}: laws: expected a non-empty list of {LAW_NAMES}, got {laws!r}")
+        raise ConfigError(f"{path}: laws: expected a non-empty list of laws (built-in: "
+                          f"{BUILTIN}, or 'package.module:Class'), got {laws!r}")
     for law in laws:
-        if law not in LAW_NAMES:
-            raise ConfigError(f"{path}: laws: {law!r} is not a law; expected one of {LAW_NAMES}")
+        try:
+            resolve_law(law)  # a user's law too (control/laws.py)
+        except LawError as exc:
+            raise ConfigError(f"{path}: laws: {exc}") from None
     if len(set(laws)) != len(laws):
         raise ConfigError(f"{path}: laws: {laws!r} names a law twice")
     vision = raw.get("vision", "project")
