@@ -152,3 +152,63 @@ def test_the_flags_admit_what_the_scenario_keys_admit():
     assert p.parse_args(["serve", "--port", "0"]).port == 0
     assert p.parse_args(["replay", "r", "--port", "65535"]).port == 65535
     assert p.parse_args(["export", "r", "--frame-stride", "7"]).frame_stride == 7
+
+
+def _subparsers(parser):
+    """The subcommands' parsers of `parser`, by name."""
+    import argparse
+
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            return dict(action.choices)
+    return {}
+
+
+def test_every_flag_has_a_help_that_shows_its_default():
+    import argparse
+
+    from hvfc_viewer.cli import HelpFormatter, build_parser
+
+    parser = build_parser()
+    subs = _subparsers(parser)
+    assert {"run", "experiment", "sweep", "serve", "replay", "export", "scenarios"} <= set(subs)
+    checked = 0
+    for name, sub in subs.items():
+        formatter = HelpFormatter(prog=f"hvfc {name}")
+        for action in sub._actions:
+            if isinstance(action, argparse._HelpAction):
+                continue
+            assert action.help, f"hvfc {name} {action.dest}: no help"
+            if not action.option_strings:
+                continue
+            text = formatter._get_help_string(action)
+            assert "default" in text or "(required)" in text, f"hvfc {name} {action.dest}: {text}"
+            checked += 1
+    assert checked >= 25
+
+
+def test_sweep_help_lists_every_shipped_spec():
+    from hvfc_viewer.study.sweep_spec import SWEEPS_DIR, shipped_sweeps
+
+    r = hvfc("sweep", "--help")
+    assert r.returncode == 0, r.stderr
+    text = " ".join(r.stdout.split())  # argparse wraps lines
+    names = sorted(f.stem for f in SWEEPS_DIR.glob("*.toml"))
+    assert names == list(shipped_sweeps()) and {"slopes", "grazing"} <= set(names)
+    assert f"a shipped one's name: {', '.join(names)} (assets/sweeps/)" in text
+
+
+def test_the_description_is_a_whole_sentence_and_defaults_are_shown():
+    from hvfc_viewer.cli import build_parser
+
+    description = build_parser().description
+    assert description[0].isupper() and description.endswith(".")
+    assert "\n" not in description
+    r = hvfc("--help")
+    assert r.returncode == 0 and description.split()[-1] in r.stdout
+    r = hvfc("serve", "--help")
+    text = " ".join(r.stdout.split())
+    assert "port to listen on, 0 to 65535" in text and "(default: 8080)" in text
+    r = hvfc("export", "--help")
+    text = " ".join(r.stdout.split())
+    assert "(default: camera)" in text and "0.05 to 20 (default 1)" in text
