@@ -158,3 +158,30 @@ def test_hvfc_run_takes_a_users_law_and_refuses_a_bad_one(tmp_path):
     bad = subprocess.run([*hvfc, "run", "default", "--law", "nope:Nope"], capture_output=True,
                          text=True, cwd=tmp_path)
     assert bad.returncode == 2 and "argument --law: law 'nope:Nope': cannot import" in bad.stderr
+
+
+def test_the_page_offers_a_users_law_and_runs_it(tmp_path):
+    """A scenario that names a user's law: the page's dropdown lists it beside the built-in
+    laws, the loop runs it, and a browser switches between it and a built-in law."""
+    from conftest import wait_until
+    from viser_client import ViserTestClient, free_port
+
+    from hvfc_viewer.app.page import App
+
+    sc = scenario_from_dict({"duration": 60.0, "controller": {"law": EXAMPLE}})
+    app = App(sc, port=free_port(), records_root=tmp_path).start()
+    try:
+        assert app.controls.law.options == ("hvfc", "pvfc", "extended", EXAMPLE)
+        wait_until(lambda: app.runner.latest() is not None
+                   and app.runner.latest().snapshot.t > 0.5, what="the loop to run the law")
+        assert app.loop.law_name == EXAMPLE and not app.loop.stopped
+        with ViserTestClient(app.port) as client:
+            client.send_gui_value("law", "hvfc")
+            wait_until(lambda: app.loop.law_name == "hvfc", what="the built-in law")
+            client.send_gui_value("law", EXAMPLE)
+            wait_until(lambda: app.loop.law_name == EXAMPLE, what="the user's law again")
+            t = app.runner.latest().snapshot.t
+            wait_until(lambda: app.runner.latest().snapshot.t > t + 0.3, what="it to run on")
+        assert not app.loop.stopped and not app.runner.errors
+    finally:
+        app.stop()
