@@ -31,7 +31,7 @@ GRAVITY = np.array([0.0, 0.0, -9.81])  # [m/s^2] world
 # start posture, joints 1 and 3 aligned) along a minimum-jerk path at most MOVE_SPEED fast.
 MOVE_STIFFNESS = np.array([600.0, 600.0, 600.0, 600.0, 250.0, 150.0, 50.0])  # [N m/rad]
 MOVE_DAMPING = np.array([20.0, 20.0, 20.0, 20.0, 12.0, 10.0, 6.0])  # [N m s/rad]
-MOVE_SPEED = 0.3  # [rad/s] the largest joint speed of the path
+MOVE_SPEED = 0.5  # [rad/s] the largest joint speed of the path (a quarter of the limits)
 MOVE_SETTLE = 1.0  # [s] held at the end before the scenario starts
 MOVE_TOLERANCE = 0.01  # [rad] the start posture reached within this, per joint
 

@@ -167,16 +167,21 @@ class Plant(CameraRenders):
     def dq(self) -> np.ndarray:
         return self.data.qvel.copy()
 
-    def follow(self, t: float, q: np.ndarray, dq: np.ndarray) -> None:
+    def follow(self, t: float, q: np.ndarray, dq: np.ndarray, kinematics: bool = True) -> None:
         """Follower mode: the state of a real robot, measured at time t [s] (q [rad], dq
-        [rad/s]), set and its kinematics computed (bodies, sites, camera); never stepped
-        (its sensors and contacts are not computed: a real robot has no simulated truth)."""
+        [rad/s]), set and its kinematics computed (bodies, sites, camera; `kinematics=False`
+        leaves that to `follow_kinematics`, after the tick's command); never stepped (its
+        sensors and contacts are not computed: a real robot has no simulated truth)."""
         d = self.data
         d.qpos[:] = q
         d.qvel[:] = dq
         d.time = t
-        mujoco.mj_kinematics(self.model, d)
-        mujoco.mj_camlight(self.model, d)
+        if kinematics:
+            self.follow_kinematics()
+
+    def follow_kinematics(self) -> None:
+        mujoco.mj_kinematics(self.model, self.data)
+        mujoco.mj_camlight(self.model, self.data)
 
     def step(self, tau: np.ndarray) -> None:
         """One physics step with joint torques `tau` [Nm] (the motors clip to the limits),

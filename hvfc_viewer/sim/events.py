@@ -76,20 +76,23 @@ class RunLog:
 
 class TickTimes:
     """The loop's own compute per tick [s] (a robot's read() returned to its write()), for
-    the run's metrics: the last TIMED_TICKS ticks' (65 s at 1 kHz)."""
+    the run's metrics: on the wall clock (what a robot waits for) and on the loop thread's
+    CPU clock (the work itself, without the time other processes took the CPU), the last
+    TIMED_TICKS ticks' (65 s at 1 kHz)."""
 
     def __init__(self) -> None:
-        self._s = np.zeros(TIMED_TICKS)
+        self._wall, self._cpu = np.zeros(TIMED_TICKS), np.zeros(TIMED_TICKS)
         self.ticks = 0  # timed so far
 
-    def add(self, seconds: float) -> None:
-        self._s[self.ticks % TIMED_TICKS] = seconds
+    def add(self, wall: float, cpu: float) -> None:
+        k = self.ticks % TIMED_TICKS
+        self._wall[k], self._cpu[k] = wall, cpu
         self.ticks += 1
 
-    def times(self) -> np.ndarray:
-        """[s] oldest first."""
-        n = self.ticks
+    def times(self, cpu: bool = False) -> np.ndarray:
+        """[s] oldest first: the wall clock's, or the CPU's."""
+        s, n = (self._cpu if cpu else self._wall), self.ticks
         if n <= TIMED_TICKS:
-            return self._s[:n].copy()
+            return s[:n].copy()
         k = n % TIMED_TICKS
-        return np.concatenate([self._s[k:], self._s[:k]])
+        return np.concatenate([s[k:], s[:k]])

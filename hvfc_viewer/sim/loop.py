@@ -90,10 +90,9 @@ class Loop:
                       plant: Plant | None = None, log: bool = True,
                       readout: str = "full", robot: str | Robot | None = None,
                       dry_run: bool = False) -> Loop:
-        """The loop of `scenario` with its parts. `log`: keep a log from the start (a
-        headless run), or only while recording (the page). `law`: the scenario's if None.
-        `robot`: None the MuJoCo plant; "franka://HOST" a Franka (`dry_run`: read and
-        shown, never commanded), or a `Robot` made already."""
+        """The loop of `scenario` with its parts. `log`: from the start (a headless run),
+        or only while recording (the page). `law`: the scenario's if None. `robot`: None
+        the MuJoCo plant, "franka://HOST" (`dry_run`: never commanded), or a `Robot`."""
         return build_loop(cls, scenario, vision, law, plant, log, readout, robot, dry_run)
 
     def close(self) -> None:
@@ -300,7 +299,7 @@ class Loop:
         except DeviceError as exc:
             self._robot_stopped(str(exc))
             return
-        began = time.perf_counter()
+        began, began_cpu = time.perf_counter(), time.thread_time()
         if self.rig is None:
             t = state.t
         else:
@@ -324,7 +323,7 @@ class Loop:
         log = self.runlog.log
         row = log.next_row() if log is not None else self._row
         tau = controller.step(t, terms, q, dq, p, seen, F_e, tau_e, p_d, dp_d, row)
-        self.compute.add(time.perf_counter() - began)
+        self.compute.add(time.perf_counter() - began, time.thread_time() - began_cpu)
         failed = None
         try:
             if self.dry_run:
@@ -340,7 +339,8 @@ class Loop:
             row[_CONTACT] = plant.in_contact()
             row[_LINK_CONTACT] = plant.link_contact()
             row[_SURFACE] = plant.surface_offset() if sc.surface_motions else 0.0
-        else:  # a real robot: no truth of contact
+        else:  # a real robot: no truth of contact; the page's view of its posture
+            self.rig.after_write()
             row[_CONTACT] = row[_LINK_CONTACT] = np.nan
             row[_SURFACE] = 0.0
         row[_T] = t

@@ -48,11 +48,17 @@ class RealRig:
     def starting(self) -> bool:
         return self.awaiting or self.move is not None
 
-    def follow(self, state: RobotState) -> float:
-        """The plant at the robot's posture; the scenario's time [s]."""
+    def follow(self, state: RobotState, kinematics: bool = True) -> float:
+        """The plant at the robot's posture (its kinematics now, or by `after_write`); the
+        scenario's time [s]."""
         t = state.t - self.t0
-        self.plant.follow(t, state.q, state.dq)
+        self.plant.follow(t, state.q, state.dq, kinematics)
         return t
+
+    def after_write(self) -> None:
+        """The plant's kinematics at this tick's posture, once the robot has its command
+        (for the page and the next tick's renders: off the robot's read-to-write path)."""
+        self.plant.follow_kinematics()
 
     def before_law(self, state: RobotState, row: np.ndarray, dt: float
                    ) -> tuple[float | None, tuple | None]:
@@ -71,9 +77,9 @@ class RealRig:
         if missed > STALL_TICKS:
             self._safe_stop(f"the loop stalled: {missed} of the robot's control ticks "
                             f"({missed * dt * 1e3:.0f} ms) passed without a command")
-        t = self.follow(state)
         if self.move is None:
-            return t, None
+            return self.follow(state, kinematics=False), None
+        t = self.follow(state)
         return None, self._moving(t, state, row, dt)
 
     def _moving(self, t: float, state: RobotState, row: np.ndarray, dt: float) -> tuple:

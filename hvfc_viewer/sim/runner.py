@@ -51,18 +51,22 @@ def _lowpass(x: np.ndarray, dt: float) -> np.ndarray:
 
 def robot_metrics(loop: Loop) -> dict:
     """What the robot's side saw: the control ticks it ran without a fresh command
-    (`missed_deadlines`), the loop's compute per tick from read() returning to write()
-    (p50, p99, max [ms]), the largest torque rate of the logged commands [N m/s], the
-    robot's error that stopped the run (None), and its URL."""
-    compute = loop.compute.times() * 1e3
+    (`missed_deadlines`); the loop's compute per tick from read() returning to write()
+    [ms] (p50, p99, max on the wall clock; p50, p99 on the loop thread's CPU clock); the
+    largest torque rate of the logged commands [N m/s]; the robot's error that stopped the
+    run (None); its URL."""
+    compute, cpu = loop.compute.times() * 1e3, loop.compute.times(cpu=True) * 1e3
     a = loop.log.arrays() if loop.log is not None and loop.log.n else None
     rate = (float(np.max(np.abs(np.diff(a["tau"], axis=0)))) / loop.dt
             if a is not None and len(a["t"]) > 1 else 0.0)
-    pct = (lambda p: float(np.percentile(compute, p))) if compute.size else (lambda p: 0.0)
+    def pct(x, p):
+        return float(np.percentile(x, p)) if x.size else 0.0
+
     return {"robot": loop.robot_url, "dry_run": loop.dry_run,
             "missed_deadlines": int(loop.arm.missed_deadlines),
-            "compute_p50_ms": pct(50), "compute_p99_ms": pct(99),
-            "compute_max_ms": float(compute.max()) if compute.size else 0.0,
+            "compute_p50_ms": pct(compute, 50), "compute_p99_ms": pct(compute, 99),
+            "compute_max_ms": pct(compute, 100), "compute_cpu_p50_ms": pct(cpu, 50),
+            "compute_cpu_p99_ms": pct(cpu, 99),
             "torque_rate_max_Nm_s": rate, "robot_error": loop.robot_error}
 
 
