@@ -19,6 +19,8 @@ import os
 import shutil
 import time
 
+import numpy as np
+
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
 FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
          "--disable-background-networking", "--disable-component-update", "--disable-sync"]
@@ -84,6 +86,88 @@ def install(page, image_node: str, timeout_ms: float = 30000) -> None:
 
 
 GL_STATE_JS = "() => window.__hvfcGl || null"
+
+# -- the page's geometry and drawing, read in the page (tests/test_browser.py) ----------
+# The canvas's rectangle on the page [CSS px]: left, top, width, height.
+CANVAS_RECT_JS = """() => {
+  const r = window.__viserMutable.canvas.getBoundingClientRect();
+  return [r.left, r.top, r.width, r.height];
+}"""
+
+# Screen point [CSS px] of a world point (viser's frame): through the scene root's transform
+# (viser's world is z-up inside three.js's y-up), the page camera, the canvas rectangle.
+WORLD_TO_SCREEN_JS = """([x, y, z]) => {
+  const m = window.__viserMutable, root = m.nodeRefFromName[''];
+  root.updateWorldMatrix(true, false);
+  const p = m.camera.position.clone().set(x, y, z).applyMatrix4(root.matrixWorld);
+  p.project(m.camera);
+  const r = m.canvas.getBoundingClientRect();
+  return [r.left + (p.x + 1) / 2 * r.width, r.top + (1 - p.y) / 2 * r.height];
+}"""
+
+# Screen point of pixel (u, v) of an image node: its world matrix times the local point.
+IMAGE_POINT_JS = """([name, u, v, W, H]) => {
+  const m = window.__viserMutable, node = m.nodeRefFromName[name];
+  let mesh = null;
+  node.traverse(o => { if (o.isMesh) mesh = o; });
+  const g = mesh.geometry.parameters;
+  mesh.updateWorldMatrix(true, false);
+  // the mesh is the plane turned by pi about x: image v grows along the plane's -y
+  const p = m.camera.position.clone().set(((u + 0.5) / W - 0.5) * g.width,
+                                          -((v + 0.5) / H - 0.5) * g.height, 0.0);
+  p.applyMatrix4(mesh.matrixWorld).project(m.camera);
+  const r = m.canvas.getBoundingClientRect();
+  return [r.left + (p.x + 1) / 2 * r.width, r.top + (1 - p.y) / 2 * r.height];
+}"""
+
+# The page camera's position and look direction, in viser's frame.
+CAMERA_POSE_JS = """() => {
+  const m = window.__viserMutable, root = m.nodeRefFromName[''];
+  root.updateWorldMatrix(true, false);
+  const inv = root.matrixWorld.clone().invert();
+  const p = m.camera.position.clone().applyMatrix4(inv);
+  const d = m.camera.getWorldDirection(m.camera.position.clone()).transformDirection(inv);
+  return [p.toArray(), d.toArray()];
+}"""
+
+# World position (viser's frame) of a scene node as the page has it.
+NODE_POSITION_JS = """(name) => {
+  const m = window.__viserMutable, root = m.nodeRefFromName[''], node = m.nodeRefFromName[name];
+  root.updateWorldMatrix(true, false);
+  node.updateWorldMatrix(true, false);
+  const p = m.camera.position.clone().setFromMatrixPosition(node.matrixWorld);
+  return p.applyMatrix4(root.matrixWorld.clone().invert()).toArray();
+}"""
+
+# The camera view's picture as the page shows it: visible, its image's size, its rectangle.
+# (The page keeps two, and shows the one it has decoded the newest picture in.)
+PICTURE_JS = """() => {
+  const all = [...document.querySelectorAll('img[data-hvfc-camera]')];
+  const i = all.find((x) => getComputedStyle(x).display !== 'none');
+  const canvas = getComputedStyle(window.__viserMutable.canvas).visibility;
+  if (!i) return {shown: false, count: all.length, canvas};
+  const r = i.getBoundingClientRect();
+  return {shown: true, count: all.length, W: i.naturalWidth, H: i.naturalHeight,
+          rect: [r.left, r.top, r.width, r.height], canvas};
+}"""
+
+CANVAS_RATIO_JS = """() => { const c = window.__viserMutable.canvas;
+  return c.width / c.getBoundingClientRect().width; }"""
+
+
+CANVAS_MSAA_JS = """() => { const c = window.__viserMutable.canvas;
+  const gl = c.getContext('webgl2') || c.getContext('webgl');
+  return gl.getContextAttributes().antialias; }"""
+
+# The page's frames [1/s]: callbacks of the page's own requestAnimationFrame, over `ms`.
+PAGE_FRAMES_JS = """(ms) => new Promise((done) => {
+  let n = 0, t0 = null;
+  const f = (t) => { if (t0 === null) t0 = performance.now(); else n++;
+    if (performance.now() - t0 < ms) requestAnimationFrame(f);
+    else done({perSecond: 1000 * n / (performance.now() - t0),
+               paced: !/native code/.test(String(window.requestAnimationFrame))}); };
+  requestAnimationFrame(f);
+})"""
 
 
 def open_page(page, url: str, timeout_s: float = 60.0) -> dict:
@@ -170,3 +254,20 @@ def renice_chromium(niceness: int) -> int:
         except OSError:
             continue
     return n
+
+
+def screen_colour(page, x, y) -> np.ndarray:
+    """RGB the page shows at screen point (x, y) [CSS px] (a screenshot of that pixel)."""
+    import cv2
+
+    png = page.screenshot(clip={"x": x - 0.5, "y": y - 0.5, "width": 1, "height": 1})
+    bgr = cv2.imdecode(np.frombuffer(png, np.uint8), cv2.IMREAD_COLOR)
+    return bgr[0, 0, ::-1].astype(float)
+
+
+def camera_is(page, position, look_at, atol: float = 1e-3) -> bool:
+    """The page's camera is at `position`, looking at `look_at` (viser's frame) [m]."""
+    shown, direction = (np.array(x) for x in page.evaluate(CAMERA_POSE_JS))
+    look = np.asarray(look_at, float) - position
+    return bool(np.allclose(shown, position, atol=atol)
+                and np.allclose(direction, look / np.linalg.norm(look), atol=atol))

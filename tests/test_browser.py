@@ -18,6 +18,17 @@ import numpy as np
 import page_probe
 import pytest
 from conftest import scaled, wait_until
+from page_probe import (
+    CAMERA_POSE_JS,
+    CANVAS_MSAA_JS,
+    CANVAS_RATIO_JS,
+    CANVAS_RECT_JS,
+    IMAGE_POINT_JS,
+    NODE_POSITION_JS,
+    PAGE_FRAMES_JS,
+    PICTURE_JS,
+    WORLD_TO_SCREEN_JS,
+)
 from viser_client import free_port
 
 from hvfc_viewer.app.camera_view import Letterbox, ViewerPose
@@ -45,57 +56,6 @@ pytestmark = [pytest.mark.slow, pytest.mark.filterwarnings(
 if page_probe.CHROMIUM is None and not IN_CI:
     pytest.skip("no chromium on this machine (Debian package `chromium`); CI installs it",
                 allow_module_level=True)
-
-# The canvas's rectangle on the page [CSS px]: left, top, width, height.
-CANVAS_RECT_JS = """() => {
-  const r = window.__viserMutable.canvas.getBoundingClientRect();
-  return [r.left, r.top, r.width, r.height];
-}"""
-
-# Screen point [CSS px] of a world point (viser's frame): through the scene root's transform
-# (viser's world is z-up inside three.js's y-up), the page camera, the canvas rectangle.
-WORLD_TO_SCREEN_JS = """([x, y, z]) => {
-  const m = window.__viserMutable, root = m.nodeRefFromName[''];
-  root.updateWorldMatrix(true, false);
-  const p = m.camera.position.clone().set(x, y, z).applyMatrix4(root.matrixWorld);
-  p.project(m.camera);
-  const r = m.canvas.getBoundingClientRect();
-  return [r.left + (p.x + 1) / 2 * r.width, r.top + (1 - p.y) / 2 * r.height];
-}"""
-
-# Screen point of pixel (u, v) of an image node: its world matrix times the local point.
-IMAGE_POINT_JS = """([name, u, v, W, H]) => {
-  const m = window.__viserMutable, node = m.nodeRefFromName[name];
-  let mesh = null;
-  node.traverse(o => { if (o.isMesh) mesh = o; });
-  const g = mesh.geometry.parameters;
-  mesh.updateWorldMatrix(true, false);
-  // the mesh is the plane turned by pi about x: image v grows along the plane's -y
-  const p = m.camera.position.clone().set(((u + 0.5) / W - 0.5) * g.width,
-                                          -((v + 0.5) / H - 0.5) * g.height, 0.0);
-  p.applyMatrix4(mesh.matrixWorld).project(m.camera);
-  const r = m.canvas.getBoundingClientRect();
-  return [r.left + (p.x + 1) / 2 * r.width, r.top + (1 - p.y) / 2 * r.height];
-}"""
-
-# The page camera's position and look direction, in viser's frame.
-CAMERA_POSE_JS = """() => {
-  const m = window.__viserMutable, root = m.nodeRefFromName[''];
-  root.updateWorldMatrix(true, false);
-  const inv = root.matrixWorld.clone().invert();
-  const p = m.camera.position.clone().applyMatrix4(inv);
-  const d = m.camera.getWorldDirection(m.camera.position.clone()).transformDirection(inv);
-  return [p.toArray(), d.toArray()];
-}"""
-
-# World position (viser's frame) of a scene node as the page has it.
-NODE_POSITION_JS = """(name) => {
-  const m = window.__viserMutable, root = m.nodeRefFromName[''], node = m.nodeRefFromName[name];
-  root.updateWorldMatrix(true, false);
-  node.updateWorldMatrix(true, false);
-  const p = m.camera.position.clone().setFromMatrixPosition(node.matrixWorld);
-  return p.applyMatrix4(root.matrixWorld.clone().invert()).toArray();
-}"""
 
 
 def ms(seconds: float) -> float:
@@ -145,13 +105,6 @@ def first_pose(session) -> ViewerPose:
     return ViewerPose.of(session[3].client.camera)
 
 
-def page_pose_is(page, pose: ViewerPose) -> bool:
-    position, direction = (np.array(x) for x in page.evaluate(CAMERA_POSE_JS))
-    look = (pose.look_at - pose.position) / np.linalg.norm(pose.look_at - pose.position)
-    return bool(np.allclose(position, pose.position, atol=1e-3)
-                and np.allclose(direction, look, atol=1e-3))
-
-
 def put_back(session, pose: ViewerPose) -> None:
     """The session as it was opened: the loop running and clicking targets (no ellipse),
     the 3D view at its first pose, its buttons as the page shows them then."""
@@ -163,17 +116,17 @@ def put_back(session, pose: ViewerPose) -> None:
         pose.apply(view.client.camera)
     camera_button = page.get_by_role("button", name=CAMERA_VIEW_LABEL)
     orbit_button = page.get_by_role("button", name=ORBIT_VIEW_LABEL)
-    wait_until(lambda: view.mode == "orbit" and page_pose_is(page, pose)
-               and camera_button.is_enabled() and orbit_button.is_disabled(), 30,
+    wait_until(lambda: view.mode == "orbit" and camera_button.is_enabled()
+               and orbit_button.is_disabled()
+               and page_probe.camera_is(page, pose.position, pose.look_at), 30,
                "the page back in the 3D view at its first pose")
-    wait_until(lambda: app.loop.ellipse is None and not app.runner.latest().paused, 10,
-               "the loop running, clicking targets")
+    wait_until(lambda: app.loop.ellipse is None and (p := app.runner.latest()) is not None
+               and not p.paused, 10, "the loop running, clicking targets")
 
 
 @pytest.fixture(autouse=True)
 def known_state(session, first_pose):
-    """Each test starts from the session as it was opened, and leaves it so, passed or
-    failed."""
+    """Each test starts from the session as it was opened, and leaves it so, even failed."""
     put_back(session, first_pose)
     try:
         yield
@@ -196,32 +149,6 @@ def settle(app, seconds=60):
     """Wait for the tip to rest on its target pixel."""
     wait_until(lambda: tip_error(app, app.runner.latest().snapshot.p_d) < 0.5, seconds,
                "the tip to settle on its target")
-
-
-def shown_since(page, reading) -> int:
-    return page_probe.read(page)["changes"] - reading["changes"]
-
-
-# The camera view's picture as the page shows it: visible, its image's size, its rectangle.
-# (The page keeps two, and shows the one it has decoded the newest picture in.)
-PICTURE_JS = """() => {
-  const all = [...document.querySelectorAll('img[data-hvfc-camera]')];
-  const i = all.find((x) => getComputedStyle(x).display !== 'none');
-  const canvas = getComputedStyle(window.__viserMutable.canvas).visibility;
-  if (!i) return {shown: false, count: all.length, canvas};
-  const r = i.getBoundingClientRect();
-  return {shown: true, count: all.length, W: i.naturalWidth, H: i.naturalHeight,
-          rect: [r.left, r.top, r.width, r.height], canvas};
-}"""
-
-
-def screen_colour(page, x, y) -> np.ndarray:
-    """RGB the page shows at screen point (x, y) [CSS px] (a screenshot of that pixel)."""
-    import cv2
-
-    png = page.screenshot(clip={"x": x - 0.5, "y": y - 0.5, "width": 1, "height": 1})
-    bgr = cv2.imdecode(np.frombuffer(png, np.uint8), cv2.IMREAD_COLOR)
-    return bgr[0, 0, ::-1].astype(float)
 
 
 def test_a_click_in_camera_view_moves_the_tip_to_that_pixel(session):
@@ -285,26 +212,18 @@ def test_the_camera_view_shows_the_overlays_in_register(session):
     app, _browser, page, view = session
     assert view.mode == "orbit"
     settle(app)
-    orbit_pose = page.evaluate(CAMERA_POSE_JS)
-    page.get_by_role("button", name=CAMERA_VIEW_LABEL).click()
+    page.get_by_role("button", name=CAMERA_VIEW_LABEL).click()  # (known_state leaves it)
     wait_until(lambda: view.mode == "camera", 10, "the camera view")
-    try:
-        r0 = page_probe.read(page)
-        page.wait_for_function(f"() => window.__hvfcProbe.changes > {r0['changes'] + 2}",
-                               timeout=ms(60))
-        time.sleep(0.5)
-        left, top, width, height = page.evaluate(CANVAS_RECT_JS)
-        x, y = view.letterbox.screen_from_pixel(*app.loop.camera.pixel(
-            app.runner.latest().snapshot.x))
-        colour = screen_colour(page, left + x * width, top + y * height)
-        ARTIFACTS.mkdir(exist_ok=True)
-        page.screenshot(path=str(ARTIFACTS / "browser_camera_view_overlays.png"))
-    finally:
-        page.get_by_role("button", name=ORBIT_VIEW_LABEL).click()
-        wait_until(lambda: view.mode == "orbit", 10, "the 3D view")
-        wait_until(lambda: np.allclose(np.concatenate(page.evaluate(CAMERA_POSE_JS)),
-                                       np.concatenate(orbit_pose), atol=1e-3), 10,
-                   "the orbit view to come back")
+    r0 = page_probe.read(page)
+    page.wait_for_function(f"() => window.__hvfcProbe.changes > {r0['changes'] + 2}",
+                           timeout=ms(60))
+    time.sleep(0.5)
+    left, top, width, height = page.evaluate(CANVAS_RECT_JS)
+    x, y = view.letterbox.screen_from_pixel(*app.loop.camera.pixel(
+        app.runner.latest().snapshot.x))
+    colour = page_probe.screen_colour(page, left + x * width, top + y * height)
+    ARTIFACTS.mkdir(exist_ok=True)
+    page.screenshot(path=str(ARTIFACTS / "browser_camera_view_overlays.png"))
     assert np.abs(colour - ZETA_RGB).max() < 60, colour
 
 
@@ -387,25 +306,6 @@ def test_the_camera_image_the_page_shows_changes_often(session, mode):
     assert r1["changes"] - r0["changes"] >= SHOWN_IMAGES, figures
     assert sent >= SHOWN_IMAGES - 1, figures  # (one may have been on its way at r0)
     assert s1 > s0, figures  # the ellipse's simulation runs on
-
-
-CANVAS_RATIO_JS = """() => { const c = window.__viserMutable.canvas;
-  return c.width / c.getBoundingClientRect().width; }"""
-
-
-CANVAS_MSAA_JS = """() => { const c = window.__viserMutable.canvas;
-  const gl = c.getContext('webgl2') || c.getContext('webgl');
-  return gl.getContextAttributes().antialias; }"""
-
-# The page's frames [1/s]: callbacks of the page's own requestAnimationFrame, over `ms`.
-PAGE_FRAMES_JS = """(ms) => new Promise((done) => {
-  let n = 0, t0 = null;
-  const f = (t) => { if (t0 === null) t0 = performance.now(); else n++;
-    if (performance.now() - t0 < ms) requestAnimationFrame(f);
-    else done({perSecond: 1000 * n / (performance.now() - t0),
-               paced: !/native code/.test(String(window.requestAnimationFrame))}); };
-  requestAnimationFrame(f);
-})"""
 
 
 def test_a_page_without_a_gpu_switches_itself_to_the_lighter_page(session):
