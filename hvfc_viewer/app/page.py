@@ -61,15 +61,19 @@ class App:
 
     def __init__(self, scenario: Scenario | None = None, host: str = "127.0.0.1",
                  port: int = 8080, realtime: bool = True, scenario_name: str = "default",
-                 records_root: str | pathlib.Path = DEFAULT_RECORDS) -> None:
+                 records_root: str | pathlib.Path = DEFAULT_RECORDS, robot=None,
+                 dry_run: bool = False) -> None:
+        """`robot`: None the MuJoCo plant, "franka://HOST" a Franka (`dry_run`: shown,
+        never commanded), whose vision is the virtual camera's projection of its tip."""
         self.scenario = scenario or load_scenario(DEFAULT_SCENARIO)
         plant = Plant(self.scenario.scene)
         self._raycast = RobotRaycast(plant.render_model)  # does a 3D-view click land on the arm?
         # Vision reads the window around the last detection (as `hvfc run` does by default);
         # the frames the pages show are rendered as often as they take them, at the size
         # they draw them.
-        self.loop = Loop.from_scenario(self.scenario, vision="render", plant=plant, log=False,
-                         readout="window")
+        self.loop = Loop.from_scenario(self.scenario, vision="project" if robot else "render",
+                                       plant=plant, log=False, readout="window", robot=robot,
+                                       dry_run=dry_run)
         self.runner = RealtimeRunner(self.loop, realtime=realtime)
         # viser's page, lighter without a GPU, behind the input funnel
         self.inputs = InputFunnel()
@@ -269,12 +273,13 @@ class App:
 
 
 def serve(scenario_path=None, host: str = "127.0.0.1", port: int = 8080,
-          records_root: str | pathlib.Path = DEFAULT_RECORDS) -> None:
+          records_root: str | pathlib.Path = DEFAULT_RECORDS, robot=None,
+          dry_run: bool = False) -> None:
     """Start the app and block until interrupted (Ctrl-C)."""
     name = scenario_path or DEFAULT_SCENARIO
     scenario = load_scenario(name)
     app = App(scenario, host=host, port=port, scenario_name=str(name),
-              records_root=records_root).start()
+              records_root=records_root, robot=robot, dry_run=dry_run).start()
     url = f"http://{host}:{app.port}"
     serve_until_interrupted(app, f"hvfc_viewer: {url}  (without a GPU the page switches "
                             f"itself to {url}/{LIGHT_PAGE_QUERY}; Ctrl-C to stop)")
