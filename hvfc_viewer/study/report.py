@@ -160,19 +160,30 @@ def run_all(out: str | pathlib.Path, vision: str = "render", duration: float | N
             speeds=contact.DRAG_SPEEDS, variants=contact.VARIANTS) -> AllResult:
     """Both experiments (each shortened to `duration` if given), the contact study and the
     Case 1 run on the rig before its fix (unless `study` is False), and OUT/report.md."""
+    from .progress import StageBar
+
     out = pathlib.Path(out)
+    stages = StageBar(["Case 1", "Case 2",
+                       *(["the contact study", "Case 1 before its fix"] if study else []),
+                       "the report"], "hvfc experiment all")
+    stages.next()
     c1 = experiments.run_case1(out / "case1", duration, vision)
+    stages.next()
     c2 = experiments.run_case2(out / "case2", duration, vision)
     st = before = None
     if study:
+        stages.next()
         st = contact.run_contact_study(speeds, variants=variants, duration=study_duration)
         (out / "contact").mkdir(parents=True, exist_ok=True)
         (out / "contact" / "contact.json").write_text(json.dumps(asdict(st), indent=2) + "\n")
         contact_figure(out / "contact" / "contact.png", st)
+        stages.next()
         before = experiments.run_case1(out / "contact" / "case1_dampratio_1", duration, vision,
                                     damping_ratio=contact.RIG_BEFORE["surface.damping_ratio"])
+    stages.next()
     rows = bounds(c1.metrics, c2.metrics)
     report = write_report(out, c1, c2, st, before, rows, vision)
+    stages.close()
     return AllResult(c1, c2, st, before, rows, report)
 
 
