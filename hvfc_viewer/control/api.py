@@ -60,20 +60,23 @@ class LawInputs:
     """What a law reads each tick (see the module's docstring): attributes that are views
     of one `LAW_INPUTS` record, plus `gains` and `camera`."""
 
-    __slots__ = ("record", "gains", "camera", *LAW_INPUTS.names)
+    __slots__ = ("record", "gains", "camera", "_scalars", *LAW_INPUTS.names)
 
     def __init__(self, gains, camera, record: Packed | None = None) -> None:
         self.record = record if record is not None else Packed(LAW_INPUTS)
         self.gains, self.camera = gains, camera
         for name in _ARRAYS:  # views: the loop writes into them in place
             setattr(self, name, self.record.fields[name])
+        # the scalars' places in the flat buffer, read by index (a record's attribute
+        # access costs microseconds each)
+        self._scalars = tuple((name, LAW_INPUTS.fields[name][1] // 8) for name in _SCALARS)
         self.refresh()
 
     def refresh(self) -> None:
         """Read the scalar fields again (the arrays are views, always current)."""
-        f = self.record.fields
-        for name in _SCALARS:
-            setattr(self, name, float(f[name]))
+        buf = self.record.buf
+        for name, index in self._scalars:
+            setattr(self, name, float(buf[index]))
         self.seen = bool(self.seen)
 
 
