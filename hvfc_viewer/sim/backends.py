@@ -23,6 +23,7 @@ from ..rig.scene import ConfigError
 from ..rig.sim_robot import SimRobot
 from .controller import Controller
 from .events import RunLog
+from .log import ROW_WIDTH
 from .scenario import Scenario
 from .sensing import RigSources, Sensing
 from .targets import check_targets
@@ -47,8 +48,10 @@ def build_loop(cls, scenario: Scenario, vision: str, law: str | None, plant: Pla
         runlog = RunLog(lambda: (float(plant.data.time), holder[0].steps if holder else 0),
                         plant.dt, capacity)
         controller = Controller(scenario, model, camera, plant.dt, runlog.note, law)
+        if sources is not None:  # the law's first call (its kernels loaded: ms) now, not
+            _law_at_rest(controller, model, camera, plant.data.qpos.copy())  # on the robot
         loop = cls(scenario, plant, model, camera, admission, sensing, controller, runlog,
-                   arm, robot if isinstance(robot, str) else "mujoco")
+                   arm, robot_name(robot))
     except BaseException:
         if sources is not None:
             arm.close()
@@ -56,6 +59,25 @@ def build_loop(cls, scenario: Scenario, vision: str, law: str | None, plant: Pla
         raise
     holder.append(loop)
     return loop
+
+
+def _law_at_rest(controller: Controller, model: PandaModel, camera: PinholeCamera,
+                 q: np.ndarray) -> None:
+    """One law step at rest at q (its state then reset by the loop's reset)."""
+    dq = np.zeros(7)
+    terms = model.terms(q, dq)
+    controller.reset(terms, model.tool_axis_terms()[0])
+    p = camera.pixel(terms.x)
+    row = np.full(ROW_WIDTH, np.nan)
+    controller.step(0.0, terms, q, dq, p, True, np.zeros(3), dq, p, np.zeros(2), row)
+
+
+def robot_name(robot: str | Robot | None) -> str:
+    """The robot as a record names it: its URL, "mujoco", or a robot object's host."""
+    if robot is None or isinstance(robot, str):
+        return robot or "mujoco"
+    host = getattr(robot, "host", None)
+    return f"franka://{host}" if host else type(robot).__name__
 
 
 SIMULATED_ONLY = ("disturbances", "occlusions", "surface_motions")  # scenario fields

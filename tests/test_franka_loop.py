@@ -1,0 +1,207 @@
+"""The project's loop on a Franka through pylibfranka, end to end on loopback: franka-sim
+(libfranka's protocol over MuJoCo, tests/franka_sim.py) on 127.0.0.x runs the free-space
+scenario (assets/scenarios/free_space.toml: the tip servoed to a pixel of the virtual
+camera, vision "project", the force loop holding: franka-sim senses no contact) for 20 s
+of the robot's clock; the same scenario on the MuJoCo plant; a run whose server is killed
+mid-run; the page served with the robot, seen and clicked through the test client.
+
+Skipped where franka-sim's venv cannot be made (no package index); under CI=true that
+fails instead. The figures print with `pytest -s`.
+"""
+
+import pathlib
+import re
+import sys
+
+import numpy as np
+import pinocchio as pin
+import pytest
+from conftest import IN_CI, require_extra, scaled, wait_until
+from franka_sim import FrankaSimProcess, FrankaSimUnavailableError, ensure_venv, free_loopback_host
+
+from hvfc_viewer.rig.backend import open_franka
+from hvfc_viewer.rig.robot import LWA, TORQUE_LIMITS, TORQUE_RATE_LIMIT, PandaModel
+from hvfc_viewer.sim.record import load_record
+from hvfc_viewer.sim.runner import run
+from hvfc_viewer.sim.scenario import load_scenario
+
+pytestmark = pytest.mark.slow
+
+REPO = pathlib.Path(__file__).resolve().parent.parent
+SCENARIO = "free_space"
+DURATION = 20.0  # [s] of the robot's clock
+PIXEL_TOLERANCE = 1.0  # [px] the tip at its target pixel
+NULLSPACE_TOLERANCE = 0.02  # [rad] the posture's nullspace part held at q_d
+COMPUTE_P99_MS = 0.3  # [ms] the loop's CPU time per tick, read() returned to write()
+KILL_AFTER = 2000  # the scenario's ticks before the server is killed
+_ABORT = re.compile(r"reflex|abort|error|violation", re.IGNORECASE)
+
+
+@pytest.fixture(scope="module")
+def sim_python():
+    require_extra("pylibfranka", "franka")
+    try:
+        return ensure_venv()
+    except FrankaSimUnavailableError as exc:
+        if IN_CI:
+            pytest.fail(f"CI=true but franka-sim cannot be installed: {exc}")
+        pytest.skip(f"franka-sim cannot be installed here: {exc}")
+
+
+class RecordingRobot:
+    """A FrankaRobot that keeps every torque it sent (gravity excluded, as the robot gets
+    it)."""
+
+    def __init__(self, inner) -> None:
+        self.inner, self.sent = inner, []
+
+    def __getattr__(self, name):
+        return getattr(self.inner, name)
+
+    def write(self, tau):
+        self.inner.write(tau)
+        self.sent.append(self.inner.sent.copy())
+
+
+def nullspace_error(q: np.ndarray, q_d: np.ndarray) -> float:
+    """[rad] |N (q - q_d)|: the posture's part the tip's task leaves free, N = I - J^+ J
+    of the tool tip's translation."""
+    model = PandaModel()
+    pin.computeJointJacobians(model.model, model.data, q)
+    pin.updateFramePlacements(model.model, model.data)
+    J = pin.getFrameJacobian(model.model, model.data, model.tool_frame_id, LWA)[:3]
+    N = np.eye(7) - np.linalg.pinv(J) @ J
+    return float(np.linalg.norm(N @ (q - q_d)))
+
+
+@pytest.fixture(scope="module")
+def franka_run(sim_python, tmp_path_factory):
+    """The free-space scenario on franka-sim: (metrics, record, torques sent, server log)."""
+    out = tmp_path_factory.mktemp("franka") / "record"
+    with FrankaSimProcess(free_loopback_host(), python=sim_python) as sim:
+        robot = RecordingRobot(open_franka(f"franka://{sim.host}", PandaModel()))
+        metrics = run(load_scenario(SCENARIO), vision="project", duration=DURATION,
+                      out=out, robot=robot)
+        log = sim.log
+    return metrics, load_record(out), np.array(robot.sent), log
+
+
+@pytest.fixture(scope="module")
+def mujoco_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("mujoco") / "record"
+    metrics = run(load_scenario(SCENARIO), vision="project", duration=DURATION, out=out)
+    return metrics, load_record(out)
+
+
+def test_free_space_on_franka_sim_servoes_the_tip_within_the_limits(franka_run):
+    metrics, record, sent, server_log = franka_run
+    a = record.log
+    q_d = np.deg2rad(record.scenario.scene.q0_deg)
+    # the robot's clock: one control tick of franka-sim per tick of the loop
+    assert record.ticks == metrics["steps"] == round(DURATION * 1000)
+    assert np.allclose(np.diff(a["t"]), 1e-3, atol=1e-6)
+    assert metrics["missed_deadlines"] == 0
+    # the task: the tip at its pixel, the posture held, no reflex or abort
+    assert metrics["pixel_error_final_px"] < PIXEL_TOLERANCE
+    nullspace = nullspace_error(a["q"][-1], q_d)
+    assert nullspace < NULLSPACE_TOLERANCE
+    assert metrics["robot_error"] is None and metrics["safety_stops"] == 0
+    assert not _ABORT.findall(server_log), server_log[-2000:]
+    # the truth a real robot does not have: NaN; what it measures: finite
+    assert np.all(np.isnan(a["F_e_true"])) and np.all(np.isnan(a["contact"]))
+    assert np.all(np.isfinite(a["F_e"])) and np.all(np.isfinite(a["tau_e"]))
+    # every torque sent (the move to the start and the run) within the robot's limits
+    rate = np.abs(np.diff(sent, axis=0)).max() / 1e-3
+    assert rate <= TORQUE_RATE_LIMIT
+    assert np.all(np.abs(sent) <= TORQUE_LIMITS)
+    assert metrics["compute_cpu_p99_ms"] <= COMPUTE_P99_MS
+    print(f"\nfranka-sim: pixel error final {metrics['pixel_error_final_px']:.4f} px, "
+          f"nullspace error {nullspace:.4f} rad, {len(sent)} torques sent, max rate "
+          f"{rate:.3f} Nm/s, max |tau| / limit {np.max(np.abs(sent) / TORQUE_LIMITS):.3f}, "
+          f"compute p50/p99 CPU {metrics['compute_cpu_p50_ms']:.3f}/"
+          f"{metrics['compute_cpu_p99_ms']:.3f} ms, wall {metrics['compute_p50_ms']:.3f}/"
+          f"{metrics['compute_p99_ms']:.3f} ms, missed {metrics['missed_deadlines']}")
+
+
+def test_free_space_on_the_mujoco_plant_and_the_figure(mujoco_run, franka_run, tmp_path):
+    metrics, record = mujoco_run
+    assert metrics["pixel_error_final_px"] < PIXEL_TOLERANCE
+    assert metrics["robot"] == "mujoco" and metrics["safety_stops"] == 0
+    q_d = np.deg2rad(record.scenario.scene.q0_deg)
+    assert nullspace_error(record.log["q"][-1], q_d) < NULLSPACE_TOLERANCE
+    franka = franka_run[1]
+    gap = np.abs(record.log["q"][-1] - franka.log["q"][-1]).max()
+    sys.path.insert(0, str(REPO / "benchmarks"))
+    from franka_vs_mujoco import figure
+
+    png = figure(record.folder, franka.folder, tmp_path / "franka_vs_mujoco.png")
+    assert png.stat().st_size > 10_000
+    print(f"\nMuJoCo: pixel error final {metrics['pixel_error_final_px']:.2e} px; the final "
+          f"postures differ by {gap:.4f} rad at most")
+
+
+def test_a_killed_server_ends_the_run_in_a_safe_stop_with_its_record(sim_python, tmp_path,
+                                                                    monkeypatch):
+    """franka-sim killed KILL_AFTER ticks into the scenario: the run ends (no hang) in a
+    safe stop naming the lost connection, its record whole up to the loss."""
+    from hvfc_viewer.sim.loop import Loop
+
+    tick = Loop.tick
+    with FrankaSimProcess(free_loopback_host(), python=sim_python) as sim:
+        def tick_and_kill(loop):  # the server gone between two ticks, as a pulled cable
+            if loop.steps == KILL_AFTER and sim.alive():
+                sim.kill()
+            tick(loop)
+
+        monkeypatch.setattr(Loop, "tick", tick_and_kill)
+        metrics = run(load_scenario(SCENARIO), vision="project", duration=DURATION,
+                      out=tmp_path / "record", robot=f"franka://{sim.host}")
+        assert not sim.alive()
+    message = metrics["robot_error"]
+    assert message.startswith("connection_lost: the robot at") and "stopped answering" in message
+    assert metrics["safety_reason"] == f"robot stopped: {message}"
+    record = load_record(tmp_path / "record")
+    assert not record.partial and record.meta["robot_error"] == message
+    # every tick up to the loss (a state the server sent before it died may come after)
+    assert record.ticks == metrics["steps"]
+    assert KILL_AFTER <= record.ticks <= KILL_AFTER + 2
+    assert np.allclose(np.diff(record.log["t"]), 1e-3, atol=1e-6)
+    assert np.all(np.isfinite(record.log["tau"])) and np.all(np.isfinite(record.log["q"]))
+    stops = [e for e in record.events if e["kind"] == "safe_stop"]
+    assert len(stops) == 1 and message in stops[0]["reason"]
+    print(f"\nkilled franka-sim: {record.ticks} ticks recorded ({record.log['t'][-1]:.3f} s), "
+          f"the safe stop: {stops[0]['reason']!r}")
+
+
+def test_the_page_shows_franka_sim_and_takes_clicks(sim_python, tmp_path):
+    """`hvfc serve --robot franka://127.0.0.x`: the robot's links and the virtual camera's
+    image reach a browser, the posture it shows is the robot's, and a click on the image
+    sets the target pixel."""
+    from test_app import connected
+    from viser_client import free_port, matching
+
+    from hvfc_viewer.app.page import IMAGE_NODE, App
+
+    with FrankaSimProcess(free_loopback_host(), python=sim_python) as sim:
+        app = App(load_scenario(SCENARIO), port=free_port(), records_root=tmp_path,
+                  robot=f"franka://{sim.host}").start()
+        try:
+            assert app.loop.rig is not None
+            with connected(app) as (client, view):
+                mark = client.mark()
+                client.wait_for(matching("SetPositionMessage", name="/robot/panda_link5"),
+                                since=mark, timeout=scaled(10.0))
+                client.wait_for(lambda m: m["type"] == "SceneNodeUpdateMessage"
+                                and m["name"] == IMAGE_NODE and "_data" in m["updates"],
+                                since=mark, timeout=scaled(10.0))
+                # the page's posture is the robot's (the plant follows it)
+                pub = wait_until(lambda: app.runner.latest(), what="a publication")
+                assert np.allclose(pub.snapshot.q, app.loop.plant.data.qpos, atol=0.05)
+                u, v = 330.0, 270.0
+                o, d = view.panel.ray_through_pixel(u, v)
+                client.click_scene(o, d)
+                wait_until(lambda: np.abs(app.loop.p_d_fixed - [u, v]).max() < 0.5,
+                           what="p_d to follow the click")
+            assert app.loop.robot_error is None
+        finally:
+            app.stop()
