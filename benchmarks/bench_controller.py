@@ -7,9 +7,11 @@ Times, on the default scenario's state 3 s into the run (the tool pressing on th
   (a) the raw Pinocchio calls one step needs, called bare (exactly those `robot.terms` makes)
   (b) `robot.terms`  (c) the HVFC law  (d) the torque guard
   (e) the controller step b + c + d through the public functions, and its ratio to (a)
-  (e') the step as the loop runs it: `robot.terms` and `step.controller_step` (zeta,
-      the shaped f_d, F_d, the law, the marker-loss handling, the safety layer, the guard
-      and the log row, in one compiled call)
+  (e') the step as the loop runs it: `robot.terms`, the tick's measurements written into
+      the step's TICK record, and `compiled.controller_step` (zeta, the shaped f_d, F_d,
+      the law, the marker-loss handling, the safety layer, the guard and the log row, in
+      one compiled call)
+  (e'') `robot.terms` and the controller's whole Python step (`Controller.step`)
   (f) the headless real-time factor of `runner.run` on assets/scenarios/default.toml with
       projected vision, and with rendered vision read out as the window around the last
       detection (`hvfc run`'s default) and as full frames (median of `--runs` runs).
@@ -35,9 +37,8 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 import numpy as np  # noqa: E402
 import pinocchio as pin  # noqa: E402
 
+from hvfc_viewer.control.compiled import controller_step  # noqa: E402
 from hvfc_viewer.control.law import Measurements, References, desired_force, hvfc  # noqa: E402
-from hvfc_viewer.control.layout import LAW_HVFC  # noqa: E402
-from hvfc_viewer.control.step import controller_step  # noqa: E402
 from hvfc_viewer.paths import ASSETS_DIR  # noqa: E402
 from hvfc_viewer.sim.loop import Loop  # noqa: E402
 from hvfc_viewer.sim.runner import run  # noqa: E402
@@ -122,19 +123,20 @@ def main() -> None:
         guard(hvfc(t, meas, ref, gains, cam).tau)
 
     tau = hvfc(terms, meas, ref, gains, cam).tau
-    c = loop.controller  # its compiled step's arrays, called here directly
-    fparams, fstate, cols = c._fparams, c._fstate.copy(), c._cols
-    sparams, zstate, xparams = c._sparams, c._zstate.copy(), c._xparams
-    last, row, law_out = guard.last.copy(), loop._row.copy(), c._law_out.copy()
-    axis, Jw = c._no_axis
+    c = loop.controller  # its compiled step's records, called here directly
+    params, state, tick = c._params.buf, c._state.buf.copy(), c._tick.buf
+    row = loop._row.copy()
     still = np.zeros(2)
+    saved = c.save_state()
 
     def loop_step():
         t = robot.terms(q, dq)
-        controller_step(t.J, t.M, t.C, t.dJ, t.g, t.x, Jw, axis, q, dq, meas.p, True,
-                        meas.F_e, meas.tau_e, ref.p_d, still, loop.q_d, gains.packed,
-                        cam.packed, LAW_HVFC, xparams, fparams, fstate, sparams, zstate,
-                        last, guard.limits, guard.max_delta, law_out, row, cols)
+        c._write_tick(meas.p, True, meas.F_e, meas.tau_e, ref.p_d, still)
+        controller_step(t.J, t.M, t.C, t.dJ, t.g, t.x, q, dq, tick, params, state, row)
+
+    def controller_step_python():
+        c.step(0.0, robot.terms(q, dq), q, dq, meas.p, True, meas.F_e, meas.tau_e, ref.p_d,
+               still, row)
     v7, w7 = q.copy(), dq.copy()
     us = per_call_us({
         "ref": lambda: v7 + w7,
@@ -144,7 +146,9 @@ def main() -> None:
         "d": lambda: guard(tau),
         "e": step,
         "l": loop_step,
+        "s": controller_step_python,
     }, args.reps, args.batch)
+    c.restore_state(saved)
     a, b, c, g, e, lp = (us[k] for k in "abcdel")
     reps, batch = args.reps, args.batch
 
@@ -163,6 +167,8 @@ def main() -> None:
     print(f"  (e') the loop's step             {lp:7.2f} {lp / r:6.1f}  "
           f"(<= {TARGETS['step_us']:g} us)")
     print(f"      ratio e' / a                 {lp / a:7.2f}         (<= {TARGETS['ratio']:g})")
+    sp = us["s"]
+    print(f"  (e'') Controller.step            {sp:7.2f} {sp / r:6.1f}")
     if args.no_rtf:
         return
     print(f"headless real-time factor, {args.seconds:g} s simulated, median of {args.runs} runs")

@@ -276,14 +276,38 @@ def test_inputs_of_the_wrong_shape_are_refused(robot):
     assert m.p.dtype == np.float64 and m.tau_e.shape == (7,)
 
 
-def _step_inputs(loop_f_d=8.0):
-    from hvfc_viewer.control import layout
+def force_params(f_d=8.0):
+    """The force reference's parameters the loop uses (a FORCE_PARAMS record)."""
+    from hvfc_viewer.control.records import FORCE_PARAMS, Packed
 
-    fparams = np.full(layout.F_SIZE, np.nan)
-    fparams[:layout.F_DIR] = (loop_f_d, 1.0, 0.03, 20.0, 0.001, 0.05, 1.0)
-    fparams[layout.F_TOUCH], fparams[layout.F_TOUCH_S] = 0.5, 0.02
-    cols = np.arange(0, layout.R_SIZE * 7, 7, dtype=np.int64)  # each field 7 wide
-    return fparams, cols
+    fparams = Packed(FORCE_PARAMS)
+    f = fparams.fields
+    f.f_d, f.threshold, f.approach_speed, f.ramp, f.dt, f.release, f.blend = (
+        f_d, 1.0, 0.03, 20.0, 0.001, 0.05, 1.0)
+    f.direction, f.touch, f.touch_s = np.nan, 0.5, 0.02
+    return fparams
+
+
+def step_records(gains, safety, law=0, f_d=8.0, limits=TORQUE_LIMITS, max_delta=1e9,
+                 camera=CAMERA):
+    """The compiled step's parameters, state and tick (records.CONTROLLER_PARAMS,
+    STEP_STATE, TICK) as the loop builds them; `safety` a SafetyConfig.packed."""
+    from hvfc_viewer.control.records import CONTROLLER_PARAMS, STEP_STATE, TICK, Packed
+
+    params = Packed(CONTROLLER_PARAMS)
+    params.part("gains").buf[:] = gains.packed.buf
+    params.part("camera").buf[:] = camera.packed
+    params.part("force").buf[:] = force_params(f_d).buf
+    params.part("safety").buf[:] = safety.buf
+    params.fields.law, params.fields.limits, params.fields.max_delta = law, limits, max_delta
+    return params, Packed(STEP_STATE), Packed(TICK)
+
+
+def write_tick(tick, p, seen, F_e, tau_e, p_d, dp_d, q_d):
+    """A tick's measurements and references into its TICK record."""
+    m, r = tick.fields.meas, tick.fields.refs
+    m.p, m.seen, m.F_e, m.tau_e = p, float(seen), F_e, tau_e
+    r.p_d, r.dp_d, r.q_d = p_d, dp_d, q_d
 
 
 def quiet_safety(robot):
@@ -301,77 +325,76 @@ def test_the_loops_fused_step_is_the_public_functions_composed(robot):
     other: the paper's law, the safety layer idle."""
     from hvfc_viewer.control import layout
     from hvfc_viewer.control.law import line_of_sight
+    from hvfc_viewer.control.records import LOG_ROW, size
     from hvfc_viewer.control.step import controller_step
 
     rng = np.random.default_rng(12)
     gains = Gains.make(K_v=[9.0, 10.0, 11.0])
-    fparams, cols = _step_inputs()
     sparams = quiet_safety(robot)
     for project, law in ((True, hvfc), (False, pvfc)):
         for _ in range(10):
             terms, meas, ref = random_case(robot, rng)
             guard = TorqueGuard(TORQUE_LIMITS, TORQUE_RATE_LIMIT, 0.001, rng.normal(0, 5, 7))
-            last = guard.last.copy()
+            params, state, tick = step_records(
+                gains, sparams, layout.LAW_HVFC if project else layout.LAW_PVFC,
+                limits=guard.limits, max_delta=guard.max_delta)
+            state.fields.last = guard.last
             # in contact, the reference already at f_d: F_d = f_d along F_e (Remark 2); the
             # marker seen (w = 1)
-            fstate = np.zeros(layout.S_SIZE)
-            fstate[[layout.S_CONTACT, layout.S_FREF, layout.S_W]] = 1.0, 8.0, 1.0
-            zstate = np.zeros(layout.Z_SIZE)
-            row, out = np.full(layout.R_SIZE * 7, np.nan), np.empty(layout.O_SIZE)
+            c = state.fields.controller
+            c.contact, c.f_ref, c.w = 1.0, 8.0, 1.0
+            row = np.full(size(LOG_ROW), np.nan)
             F_e = meas.F_e * (2.0 / np.linalg.norm(meas.F_e))  # above the 1 N threshold
             meas = Measurements(meas.q, meas.dq, meas.p, F_e, meas.tau_e)
+            write_tick(tick, meas.p, True, meas.F_e, meas.tau_e, ref.p_d, np.zeros(2),
+                       ref.q_d)
             refused = controller_step(
-                terms.J, terms.M, terms.C, terms.dJ, terms.g, terms.x, np.zeros((3, 7)),
-                np.zeros(3), meas.q, meas.dq, meas.p, True, meas.F_e, meas.tau_e, ref.p_d,
-                np.zeros(2), ref.q_d, gains.packed, CAMERA.packed,
-                layout.LAW_HVFC if project else layout.LAW_PVFC,
-                np.zeros(layout.X_SIZE), fparams, fstate, sparams, zstate, last, guard.limits,
-                guard.max_delta, out, row, cols)
+                terms.J, terms.M, terms.C, terms.dJ, terms.g, terms.x, meas.q, meas.dq,
+                tick.buf, params.buf, state.buf, row)
             zeta = line_of_sight(CAMERA, meas.p, ref.p_d)
             F_d = desired_force(meas.F_e, zeta, 8.0)
             expected = law(terms, meas, References(ref.p_d, F_d, ref.q_d), gains, CAMERA)
             tau, held = guard(expected.tau)
             assert refused is held is False
-            field = {name: row[cols[i]:cols[i] + 7] for i, name in enumerate(
-                ("q", "dq", "p_d", "F_e", "F_d", "tau_e", "tau_cmd", "tau", "zeta", "V",
-                 "f_d_ref", "tau_h", "w", "safety"))}
-            np.testing.assert_allclose(field["zeta"][:3], zeta, rtol=0, atol=1e-15)
-            np.testing.assert_allclose(field["F_d"][:3], F_d, rtol=0, atol=1e-12)
-            np.testing.assert_allclose(out, expected.values, rtol=0, atol=1e-9)
+            field = row.view(LOG_ROW)[0]
+            np.testing.assert_allclose(field["zeta"], zeta, rtol=0, atol=1e-15)
+            np.testing.assert_allclose(field["F_d"], F_d, rtol=0, atol=1e-12)
+            np.testing.assert_allclose(tick.at("law"), expected.values, rtol=0, atol=1e-9)
             np.testing.assert_allclose(field["tau_cmd"], expected.tau, rtol=0, atol=1e-9)
             np.testing.assert_allclose(field["tau"], tau, rtol=0, atol=1e-9)
-            np.testing.assert_allclose(last, tau, rtol=0, atol=1e-9)
+            np.testing.assert_allclose(state.fields.last, tau, rtol=0, atol=1e-9)
             np.testing.assert_allclose(field["tau_h"], meas.tau_e + terms.J.T @ meas.F_e,
                                        rtol=0, atol=1e-12)
-            assert field["V"][0] == pytest.approx(expected.V, abs=1e-12)
-            assert field["f_d_ref"][0] == 8.0 and field["w"][0] == 1.0
+            assert field["V"] == pytest.approx(expected.V, abs=1e-12)
+            assert field["f_d_ref"] == 8.0 and field["w"] == 1.0
             # no limit acted, apart from torques the random state saturates (bit 0)
-            assert int(field["safety"][0]) & ~1 == 0
-            assert (int(field["safety"][0]) & 1) == bool(np.any(np.abs(expected.tau)
-                                                                > TORQUE_LIMITS))
+            assert int(field["safety"]) & ~1 == 0
+            assert (int(field["safety"]) & 1) == bool(np.any(np.abs(expected.tau)
+                                                             > TORQUE_LIMITS))
             np.testing.assert_array_equal(field["q"], meas.q)
-            np.testing.assert_array_equal(field["p_d"][:2], ref.p_d)
+            np.testing.assert_array_equal(field["p_d"], ref.p_d)
 
 
 def test_force_reference_approach_bound_ramp_and_release():
     """Before contact f_d is capped at zeta^T K_v zeta v_approach / k_f; after contact it
     rises at `ramp` N/s to f_d; 50 ms without contact returns to the approach."""
-    from hvfc_viewer.control import kernels, layout
+    from hvfc_viewer.control import kernels
+    from hvfc_viewer.control.records import CONTROLLER_STATE, Packed
 
-    gains = Gains.make(K_v=[10.0, 20.0, 30.0], k_f=2.0)
-    fparams, _ = _step_inputs(loop_f_d=8.0)
+    gains = Gains.make(K_v=[10.0, 20.0, 30.0], k_f=2.0).packed.fields
+    fparams = force_params(f_d=8.0).fields
     zeta = np.array([0.0, 0.6, -0.8])
     bound = (20.0 * 0.36 + 30.0 * 0.64) * 0.03 / 2.0  # 0.396 N
-    state = np.zeros(layout.S_SIZE)
+    state = Packed(CONTROLLER_STATE).fields
     moving = 0.03 * zeta  # approaching at v_approach: not stalled
-    f = kernels.force_reference(fparams, state, np.zeros(3), zeta, moving, gains.packed)
-    assert f == pytest.approx(bound) and state[layout.S_CONTACT] == 0.0
+    f = kernels.force_reference(fparams, state, np.zeros(3), zeta, moving, gains)
+    assert f == pytest.approx(bound) and state.contact == 0.0
     touching = np.array([0.0, 0.0, -1.5])
-    refs = [kernels.force_reference(fparams, state, touching, zeta, np.zeros(3), gains.packed)
+    refs = [kernels.force_reference(fparams, state, touching, zeta, np.zeros(3), gains)
             for _ in range(500)]
     np.testing.assert_allclose(np.diff(refs[:100]), 20.0 * 0.001, rtol=1e-9)  # 20 N/s
     assert refs[-1] == 8.0 and max(refs) == 8.0
-    free = [kernels.force_reference(fparams, state, np.zeros(3), zeta, moving, gains.packed)
+    free = [kernels.force_reference(fparams, state, np.zeros(3), zeta, moving, gains)
             for _ in range(60)]
     assert free[48] == 8.0  # still in contact after 49 ms without
-    assert free[-1] == pytest.approx(bound) and state[layout.S_CONTACT] == 0.0
+    assert free[-1] == pytest.approx(bound) and state.contact == 0.0

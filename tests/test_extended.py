@@ -8,7 +8,6 @@ import pathlib
 import numpy as np
 import pytest
 
-from hvfc_viewer.control import layout
 from hvfc_viewer.control.extended import (
     GRAZE_MAX,
     ExtendedGains,
@@ -19,6 +18,8 @@ from hvfc_viewer.control.extended import (
     touch_down_scale,
 )
 from hvfc_viewer.control.law import Gains, Measurements, References, hvfc, pvfc
+from hvfc_viewer.control.records import CONTROLLER_STATE, Packed
+from hvfc_viewer.rig.camera import PACKED_RECORD as CAMERA_RECORD
 from hvfc_viewer.rig.camera import PinholeCamera
 from hvfc_viewer.rig.robot import MARKER_RADIUS, Q0_DEG, PandaModel
 from hvfc_viewer.rig.scene import CameraConfig, ConfigError, rpy_matrix
@@ -55,10 +56,12 @@ def test_the_feed_forward_moves_the_image_as_the_target_moves(robot):
     dp_d = np.array([12.0, -7.0])  # [px/s]
     zeta = CAMERA.ray(p_d)
     gains = Gains.make(K_v=[9.0, 10.0, 11.0], K_I=[30.0, 34.0, 38.0])
-    xp = ExtendedGains(K_ff=1.0, K_o=0.0, B_o=0.0).packed(np.array([0.0, 0.0, -1.0]), 0.001)
-    xp[layout.X_FF_RATE] = 1e9  # no rate limit here
+    xp = ExtendedGains(K_ff=1.0, K_o=0.0, B_o=0.0).packed(np.array([0.0, 0.0, -1.0]),
+                                                          0.001).fields
+    xp.ff_rate = 1e9  # no rate limit here
     dF = np.empty(3)
-    extended_force(xp, x, p_d, dp_d, zeta, gains.packed, CAMERA.packed, np.zeros(3), dF)
+    cam = CAMERA.packed.view(CAMERA_RECORD)[0]
+    extended_force(xp, x, p_d, dp_d, zeta, gains.packed.fields, cam, np.zeros(3), dF)
     P = np.eye(3) - np.outer(zeta, zeta)
     # recover dx_d from dF: dF = (K_v + P K_I) dx_d
     dx_d = np.linalg.solve(np.diag(gains.K_v) + P @ np.diag(gains.K_I), dF)
@@ -67,9 +70,9 @@ def test_the_feed_forward_moves_the_image_as_the_target_moves(robot):
     np.testing.assert_allclose((moved - p_d) / h, dp_d, rtol=1e-3)
     assert abs(zeta @ dx_d) < 1e-12
     # rate-limited: from rest, at most FF_RATE dt a tick
-    xp[layout.X_FF_RATE] = 0.02
+    xp.ff_rate = 0.02
     last = np.zeros(3)
-    extended_force(xp, x, p_d, dp_d, zeta, gains.packed, CAMERA.packed, last, dF)
+    extended_force(xp, x, p_d, dp_d, zeta, gains.packed.fields, cam, last, dF)
     assert np.abs(dF).max() == pytest.approx(0.02) and np.array_equal(last, dF)
 
 
@@ -81,11 +84,12 @@ def test_the_axis_hold_acts_in_the_nullspace_only(robot):
     dq = rng.normal(0, 0.3, 7)
     terms = robot.terms(q, dq)
     axis, Jw = robot.tool_axis_terms()
-    out = hvfc(terms, Measurements(q, dq, np.zeros(2), np.zeros(3), np.zeros(7)),
-               References(np.zeros(2), np.zeros(3), q), Gains.make(), CAMERA).values
-    xp = ExtendedGains(K_o=5.0, B_o=1.0).packed(axis + np.array([0.1, -0.05, 0.0]), 0.001)
+    Lam = hvfc(terms, Measurements(q, dq, np.zeros(2), np.zeros(3), np.zeros(7)),
+               References(np.zeros(2), np.zeros(3), q), Gains.make(), CAMERA).Lambda
+    xp = ExtendedGains(K_o=5.0, B_o=1.0).packed(axis + np.array([0.1, -0.05, 0.0]),
+                                                0.001).fields
     tau = np.zeros(7)
-    axis_hold_torque(xp, terms.M, terms.J, Jw, axis, dq, out, tau)
+    axis_hold_torque(xp, terms.M, terms.J, Jw, axis, dq, Lam, tau)
     assert np.linalg.norm(tau) > 0.05
     np.testing.assert_allclose(terms.J @ np.linalg.solve(terms.M, tau), 0.0, atol=1e-12)
 
@@ -95,15 +99,18 @@ def test_the_touch_down_terms_act_only_while_the_force_ramps_up():
     contact, reached from 1 at 1 / T_press at most, back to 1 at once; the touch-down
     damping -B_t zeta zeta^T dx over the same span."""
     dt = 0.001
-    xp = ExtendedGains(T_press=0.4, B_t=5.0).packed(np.array([0.0, 0.0, -1.0]), dt)
-    held = np.zeros(1)
-    assert touch_down_scale(xp, 0.0, 0.3, 8.0, held) == 1.0  # no contact yet
-    scales = [touch_down_scale(xp, 1.0, 0.3, 8.0, held) for _ in range(500)]
+    xp = ExtendedGains(T_press=0.4, B_t=5.0).packed(np.array([0.0, 0.0, -1.0]), dt).fields
+    state = Packed(CONTROLLER_STATE).fields  # its `press` is 1 - the scale
+    assert touch_down_scale(xp, state, 0.3, 8.0) == 1.0  # no contact yet
+    state.contact = 1.0
+    scales = [touch_down_scale(xp, state, 0.3, 8.0) for _ in range(500)]
     np.testing.assert_allclose(np.diff(scales[:100]), -dt / 0.4, rtol=1e-9)
     assert scales[-1] == pytest.approx(1.0 - (1.0 - (0.3 / 8.0) ** 2))
-    assert touch_down_scale(xp, 1.0, 8.0, 8.0, held) == 1.0  # f_d reached
-    off = ExtendedGains(press_first=False).packed(np.zeros(3), dt)
-    assert touch_down_scale(off, 1.0, 0.3, 8.0, np.zeros(1)) == 1.0
+    assert touch_down_scale(xp, state, 8.0, 8.0) == 1.0  # f_d reached
+    off = ExtendedGains(press_first=False).packed(np.zeros(3), dt).fields
+    fresh = Packed(CONTROLLER_STATE).fields
+    fresh.contact = 1.0
+    assert touch_down_scale(off, fresh, 0.3, 8.0) == 1.0
     zeta, dx = np.array([0.0, 0.6, 0.8]), np.array([0.01, -0.02, 0.03])
     dF = np.zeros(3)
     touch_down_damping(xp, 1.0, 4.0, 8.0, zeta, dx, dF)
@@ -134,7 +141,7 @@ def test_the_grazing_scale_is_the_papers_loop_gain_at_c_graze():
     """k_f's scale is (c_graze / c)^2, c = |zeta . F_e| / ||F_e||, below c_graze and in
     contact, at most GRAZE_MAX; 1 elsewhere: out of contact, above c_graze, with no force
     to read a direction from, or with c_graze = 0."""
-    xp = ExtendedGains(c_graze=0.1).packed(np.array([0.0, 0.0, -1.0]), 0.001)
+    xp = ExtendedGains(c_graze=0.1).packed(np.array([0.0, 0.0, -1.0]), 0.001).fields
     zeta = np.array([np.cos(0.04), 0.0, -np.sin(0.04)])  # 0.04 rad above the surface
     F_e = np.array([0.0, 0.0, -8.0])  # normal to it: c = sin(0.04)
     c = np.sin(0.04)
@@ -145,7 +152,7 @@ def test_the_grazing_scale_is_the_papers_loop_gain_at_c_graze():
     assert grazing_scale(xp, 1.0, np.array([0.0, 0.0, -0.2]), zeta) == 1.0  # no force
     steep = np.array([0.0, 0.6, -0.8])
     assert grazing_scale(xp, 1.0, F_e, steep) == 1.0  # c = 0.8
-    off = ExtendedGains(c_graze=0.0).packed(np.array([0.0, 0.0, -1.0]), 0.001)
+    off = ExtendedGains(c_graze=0.0).packed(np.array([0.0, 0.0, -1.0]), 0.001).fields
     assert grazing_scale(off, 1.0, F_e, zeta) == 1.0
 
 

@@ -12,9 +12,11 @@ import sys
 
 import numpy as np
 import pytest
+from test_control import force_params, step_records, write_tick
 
 from hvfc_viewer.control import kernels, layout
 from hvfc_viewer.control.law import GAIN_MAX, PAPER_GAINS, Gains
+from hvfc_viewer.control.records import CONTROLLER_STATE, LOG_ROW, Packed, size
 from hvfc_viewer.control.safety import SafetyConfig
 from hvfc_viewer.control.step import STOPPED_BIT, controller_step
 from hvfc_viewer.rig.camera import PinholeCamera
@@ -40,40 +42,34 @@ class Step:
         self.p = CAMERA.project(self.terms.x)[:2]
         self.F_e = np.array(F_e, float)
         self.gains = gains or Gains.make()
-        self.fparams = np.full(layout.F_SIZE, np.nan)
-        self.fparams[:layout.F_DIR] = (f_d, 1.0, 0.03, 20.0, 0.001, 0.05, 1.0)
-        self.fparams[layout.F_TOUCH], self.fparams[layout.F_TOUCH_S] = 0.5, 0.02
-        self.sparams = (safety or SafetyConfig()).packed(robot.q_lower, robot.q_upper, 0.001,
-                                                         300.0)
-        self.fstate = np.zeros(layout.S_SIZE)
-        self.fstate[layout.S_W] = 1.0
-        self.zstate = np.zeros(layout.Z_SIZE)
+        sparams = (safety or SafetyConfig()).packed(robot.q_lower, robot.q_upper, 0.001, 300.0)
+        self.params, self.state, self.tick = step_records(self.gains, sparams,
+                                                          layout.LAW_HVFC, f_d=f_d)
+        self.fstate, self.zstate = self.state.fields.controller, self.state.fields.safety
+        self.fstate.w = 1.0
         self.last = self.terms.g.copy()
-        self.cols = np.arange(0, layout.R_SIZE * 7, 7, dtype=np.int64)
 
     def __call__(self, seen=True):
         t = self.terms
-        self.out = np.empty(layout.O_SIZE)
-        self.row = np.full(layout.R_SIZE * 7, np.nan)
-        last = self.last.copy()
-        controller_step(t.J, t.M, t.C, t.dJ, t.g, t.x, np.zeros((3, 7)), np.zeros(3), self.q,
-                        self.dq, self.p, seen, self.F_e, np.zeros(7), self.p, np.zeros(2),
-                        self.q, self.gains.packed,
-                        CAMERA.packed, layout.LAW_HVFC, np.zeros(layout.X_SIZE), self.fparams,
-                        self.fstate, self.sparams, self.zstate, last, TORQUE_LIMITS, 1e9,
-                        self.out, self.row, self.cols)
+        self.row = np.full(size(LOG_ROW), np.nan)
+        self.state.fields.last = self.last
+        write_tick(self.tick, self.p, seen, self.F_e, np.zeros(7), self.p, np.zeros(2),
+                   self.q)
+        controller_step(t.J, t.M, t.C, t.dJ, t.g, t.x, self.q, self.dq, self.tick.buf,
+                        self.params.buf, self.state.buf, self.row)
+        self.out = self.tick.fields.law
         return self
 
-    def field(self, k):
-        return self.row[self.cols[k]:self.cols[k] + 7]
+    def field(self, name):
+        return self.row.view(LOG_ROW)[0][name]
 
     @property
     def tau(self):
-        return self.field(layout.R_TAU)
+        return self.field("tau")
 
     @property
     def safety(self):
-        return int(self.field(layout.R_SAFETY)[0])
+        return int(self.field("safety"))
 
 
 # -- the touch -------------------------------------------------------------------------
@@ -84,20 +80,17 @@ def test_a_soft_touch_becomes_contact_a_moving_push_does_not():
     gains = Gains.make()
     zeta = np.array([0.0, 0.6, -0.8])
     f_a = 10.0 * 0.03 / 1.0  # 0.3 N
-    params = Step.__new__(Step)
-    fparams = np.full(layout.F_SIZE, np.nan)
-    fparams[:layout.F_DIR] = (8.0, 1.0, 0.03, 20.0, 0.001, 0.05, 1.0)
-    fparams[layout.F_TOUCH], fparams[layout.F_TOUCH_S] = 0.5, 0.02
-    del params
+    fparams = force_params(8.0).fields
     pressing = 0.9 * f_a * zeta  # 0.27 N along zeta: below 1 N, above f_a / 2
     for moving, expect in ((0.03 * zeta, 0.0), (np.zeros(3), 1.0)):
-        state = np.zeros(layout.S_SIZE)
+        state = Packed(CONTROLLER_STATE).fields
         for _ in range(25):
-            kernels.force_reference(fparams, state, pressing, zeta, moving, gains.packed)
-        assert state[layout.S_CONTACT] == expect
-    state = np.zeros(layout.S_SIZE)
-    refs = [kernels.force_reference(fparams, state, pressing, zeta, np.zeros(3), gains.packed)
-            for _ in range(21)]
+            kernels.force_reference(fparams, state, pressing, zeta, moving,
+                                    gains.packed.fields)
+        assert state.contact == expect
+    state = Packed(CONTROLLER_STATE).fields
+    refs = [kernels.force_reference(fparams, state, pressing, zeta, np.zeros(3),
+                                    gains.packed.fields) for _ in range(21)]
     assert refs[18] == pytest.approx(f_a) and refs[20] > f_a  # contact at 20 ms: the ramp
 
 
@@ -109,24 +102,24 @@ def test_the_force_bound_backs_off_and_pulls_back(robot):
     u = np.array([0.1, -0.2, -1.0]) / np.linalg.norm([0.1, -0.2, -1.0])
     F_e = 30.0 * u  # > 24 N
     s = Step(robot, F_e=F_e, safety=quiet)
-    s.fstate[[layout.S_CONTACT, layout.S_FREF]] = 1.0, 8.0
+    s.fstate.contact, s.fstate.f_ref = 1.0, 8.0
     s()
     s()
-    assert s.fstate[layout.S_REFLEX] == 0.0  # two ticks: not yet (a spike is not a force)
+    assert s.fstate.reflex == 0.0  # two ticks: not yet (a spike is not a force)
     s()
-    assert s.fstate[layout.S_REFLEX] == 1.0
-    assert s.field(layout.R_F_D_REF)[0] == 0.0
+    assert s.fstate.reflex == 1.0
+    assert s.field("f_d_ref") == 0.0
     assert s.safety & (1 << layout.LIMIT_FORCE)
-    F_net = s.out[layout.O_FNET:layout.O_FNET + 3]
+    F_net = s.out.F_net
     a, a_max = F_net @ u, -2.0 * (30.0 - 12.0)
     assert a > a_max  # the law alone still pushes harder than the reflex allows
-    expected = s.out[layout.O_TAU:layout.O_TAU + 7] + s.terms.J.T @ ((a_max - a) * u)
+    expected = s.out.tau + s.terms.J.T @ ((a_max - a) * u)
     np.testing.assert_allclose(s.tau, np.clip(expected, -TORQUE_LIMITS, TORQUE_LIMITS),
                                atol=1e-9)
     # released below F_max / 2: the touch is found again and ramped again
     s.F_e = 11.0 * u
     s()
-    assert s.fstate[layout.S_REFLEX] == 0.0 and s.fstate[layout.S_CONTACT] == 1.0
+    assert s.fstate.reflex == 0.0 and s.fstate.contact == 1.0
 
 
 def test_tip_speed_joint_speed_and_joint_position_reflexes_equal_their_formulas(robot):
@@ -137,7 +130,7 @@ def test_tip_speed_joint_speed_and_joint_position_reflexes_equal_their_formulas(
     speed = np.linalg.norm(dx)
     assert speed > cfg.max_tip_speed
     brake = -cfg.tip_brake * (speed - cfg.max_tip_speed) * dx / speed
-    law_tau = s.out[layout.O_TAU:layout.O_TAU + 7]
+    law_tau = s.out.tau
     expected = law_tau + s.terms.J.T @ brake
     expected[5] -= cfg.joint_brake * (3.0 - 2.61)
     np.testing.assert_allclose(s.tau, np.clip(expected, -TORQUE_LIMITS, TORQUE_LIMITS),
@@ -149,7 +142,7 @@ def test_tip_speed_joint_speed_and_joint_position_reflexes_equal_their_formulas(
     q[5] = robot.q_upper[5] - np.deg2rad(2.0)  # 3 deg into the 5 deg margin
     s2 = Step(robot, q=q, safety=SafetyConfig(max_tip_speed=2.0))()
     push = -cfg.joint_stiffness * np.deg2rad(3.0)
-    np.testing.assert_allclose(s2.tau[5] - s2.out[layout.O_TAU + 5], push, atol=1e-9)
+    np.testing.assert_allclose(s2.tau[5] - s2.out.tau[5], push, atol=1e-9)
 
 
 def test_a_limit_held_trips_a_safe_stop_that_holds(robot):
@@ -162,10 +155,10 @@ def test_a_limit_held_trips_a_safe_stop_that_holds(robot):
     s = Step(robot, dq=dq, safety=cfg, gains=soft)
     for _ in range(50):
         s()
-    assert s.zstate[layout.Z_STOP] == 0.0
+    assert s.zstate.stop == 0.0
     s()
-    assert s.zstate[layout.Z_STOP] == 1.0
-    assert layout.REASONS[int(s.zstate[layout.Z_REASON])] == "joint speed limit held"
+    assert s.zstate.stop == 1.0
+    assert layout.REASONS[int(s.zstate.reason)] == "joint speed limit held"
     s()
     stop = s.terms.g - cfg.stop_damping * np.diag(s.terms.M) * dq
     np.testing.assert_allclose(s.tau, np.clip(stop, -TORQUE_LIMITS, TORQUE_LIMITS), atol=1e-12)
@@ -177,20 +170,20 @@ def test_a_limit_held_trips_a_safe_stop_that_holds(robot):
     s.terms = robot.terms(s.q, s.dq)
     for _ in range(200):
         s()
-    assert s.zstate[layout.Z_STOP] == 0.0 and s.zstate[layout.Z_HELD + 3] == 0.0
+    assert s.zstate.stop == 0.0 and s.zstate.held[3] == 0.0
 
 
 def test_overspeed_and_non_finite_states_stop_at_once(robot):
     dq = np.zeros(7)
     dq[4] = 1.6 * 2.61
     s = Step(robot, dq=dq)()
-    assert layout.REASONS[int(s.zstate[layout.Z_REASON])] == "a joint at 1.5 times its speed limit"
+    assert layout.REASONS[int(s.zstate.reason)] == "a joint at 1.5 times its speed limit"
     q = Q0.copy()
     s = Step(robot, q=q)
     s.q[2] = np.nan
     s()
-    assert s.zstate[layout.Z_STOP] == 1.0
-    assert layout.REASONS[int(s.zstate[layout.Z_REASON])] == "non-finite state"
+    assert s.zstate.stop == 1.0
+    assert layout.REASONS[int(s.zstate.reason)] == "non-finite state"
     assert np.all(np.isfinite(s.tau))
 
 
@@ -202,12 +195,16 @@ def test_a_singular_jacobian_is_damped_never_nan(robot):
     t = s.terms
     J = t.J.copy()
     J[2] = J[1]
-    out = np.empty(layout.O_SIZE)
-    kernels.law(J, t.M, t.C, t.dJ, t.g, t.x, s.q, s.dq, s.p, np.zeros(3), np.zeros(7), s.p,
-                np.array([0.0, 0.0, 8.0]), s.q, Gains.make().packed, CAMERA.packed, True,
-                np.full(3, np.nan), out)
+    tick = s.tick
+    write_tick(tick, s.p, True, np.zeros(3), np.zeros(7), s.p, np.zeros(2), s.q)
+    tick.fields.refs.F_d = (0.0, 0.0, 8.0)
+    tick.fields.k_s, tick.fields.k_f = 1.0, 1.0
+    tick.fields.law.zeta = np.nan
+    kernels.law(J, t.M, t.C, t.dJ, t.g, t.x, s.q, s.dq, tick.buf, Gains.make().packed.buf,
+                CAMERA.packed, True)
+    out = tick.at("law")
     assert np.all(np.isfinite(out))
-    Lam = out[layout.O_LAMBDA:layout.O_LAMBDA + 9].reshape(3, 3)
+    Lam = tick.fields.law.Lambda
     assert np.linalg.eigvalsh(Lam).max() <= 1.0 / kernels.LAMBDA_EIG_MIN * (1 + 1e-9)
     assert kernels._smallest_eigenvalue(2.0, 0.0, 0.0, 3.0, 0.0, 4.0) == pytest.approx(2.0)
     A = np.array([[2.0, 0.3, -0.1], [0.3, 1.0, 0.2], [-0.1, 0.2, 0.5]])

@@ -2,10 +2,11 @@
 
 numba keys a cached kernel on its own source file only. The loop's step
 (`step.controller_step`) calls kernels of `kernels.py` and `safety.py` and bakes in the
-constants of `layout.py`; with numba's key, editing one of those would leave the step's
-cached machine code stale. The locators below (numba's own, one method changed) stamp
-every kernel of these modules with a digest of all of them: any change recompiles them
-all. Kernels elsewhere are cached as numba does by default.
+constants of `layout.py` and the records of `records.py` (the camera's with it, from
+rig/camera.py); with numba's key, editing one of those would leave the step's cached
+machine code stale. The locators below (numba's own, one method changed) stamp every
+kernel of these modules with a digest of all of them: any change recompiles them all.
+Kernels elsewhere are cached as numba does by default.
 """
 
 from __future__ import annotations
@@ -29,7 +30,9 @@ def sources_digest(paths) -> bytes:
     return h.digest()
 
 
-DIGEST = sources_digest(HERE / name for name in KERNEL_SOURCES)
+# the sources the kernels depend on beyond their own: the camera's record (records.CAMERA)
+RECORD_SOURCES = (HERE.parent / "rig" / "camera.py",)
+DIGEST = sources_digest([*(HERE / name for name in KERNEL_SOURCES), *RECORD_SOURCES])
 
 
 def _wing_locator(base: type) -> type:

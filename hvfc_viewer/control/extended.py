@@ -64,24 +64,8 @@ from numba import njit
 
 from ..rig.scene import ConfigError, number
 from .kernels import _solve_spd
-from .layout import (
-    C_R,
-    C_T,
-    G_KI,
-    G_KV,
-    KERNEL_OPTS,
-    O_LAMBDA,
-    X_AXIS,
-    X_BO,
-    X_BT,
-    X_FF,
-    X_FF_RATE,
-    X_GRAZE,
-    X_KO,
-    X_PRESS,
-    X_PRESS_RATE,
-    X_SIZE,
-)
+from .layout import KERNEL_OPTS
+from .records import EXTENDED_PARAMS, Packed
 
 _OPTS = KERNEL_OPTS
 FF_RATE = 20.0  # [N/s] the feed-forward force changes at most this fast
@@ -114,48 +98,50 @@ class ExtendedGains:
         object.__setattr__(self, "c_graze", number("controller.c_graze", self.c_graze, 0.0,
                                                    1.0))
 
-    def packed(self, axis0: np.ndarray, dt: float) -> np.ndarray:
-        """The parameters (layout X_*), with the axis to hold [world]."""
-        p = np.zeros(X_SIZE)
-        p[X_FF], p[X_KO], p[X_BO] = self.K_ff, self.K_o, self.B_o
-        p[X_AXIS:X_AXIS + 3] = axis0
-        p[X_FF_RATE] = FF_RATE * dt
-        p[X_PRESS] = float(self.press_first)
-        p[X_BT] = self.B_t
-        p[X_PRESS_RATE] = dt / self.T_press if self.T_press > 0.0 else 1.0
-        p[X_GRAZE] = self.c_graze
+    def packed(self, axis0: np.ndarray, dt: float) -> Packed:
+        """The parameters (an EXTENDED_PARAMS record), with the axis to hold [world]."""
+        p = Packed(EXTENDED_PARAMS)
+        f = p.fields
+        f.K_ff, f.K_o, f.B_o = self.K_ff, self.K_o, self.B_o
+        f.axis = axis0
+        f.ff_rate = FF_RATE * dt
+        f.press = float(self.press_first)
+        f.B_t = self.B_t
+        f.press_rate = dt / self.T_press if self.T_press > 0.0 else 1.0
+        f.c_graze = self.c_graze
         return p
 
 
-@njit("float64(float64[:], float64, float64, float64, float64[:])", **_OPTS)
-def touch_down_scale(xparams, in_contact, f_ref, f_d, held):
+# The kernels below take `xparams`, an EXTENDED_PARAMS record, and `state`, a
+# CONTROLLER_STATE record (records.py).
+@njit(**_OPTS)
+def touch_down_scale(xparams, state, f_ref, f_d):
     """The vision stiffness's scale (press, then slide): (f_ref / f_d)^2 while the reference
-    ramps up in contact, else 1, reached from above no faster than X_PRESS_RATE a tick.
-    `held[0]` = 1 - the scale (state)."""
+    ramps up in contact, else 1, reached from above no faster than `press_rate` a tick.
+    `state.press` = 1 - the scale."""
     target = 0.0
-    if xparams[X_PRESS] > 0.0 and in_contact > 0.0 and f_ref < f_d:
+    if xparams.press > 0.0 and state.contact > 0.0 and f_ref < f_d:
         r = f_ref / f_d
         target = 1.0 - r * r
-    held[0] = min(target, held[0] + xparams[X_PRESS_RATE])
-    return 1.0 - held[0]
+    state.press = min(target, state.press + xparams.press_rate)
+    return 1.0 - state.press
 
 
-@njit("void(float64[:], float64, float64, float64, float64[:], float64[:], float64[:])",
-      **_OPTS)
+@njit(**_OPTS)
 def touch_down_damping(xparams, in_contact, f_ref, f_d, zeta, dx, dF):
     """dF -= B_t zeta zeta^T dx while the reference ramps up in contact (see the module)."""
-    b = xparams[X_BT]
+    b = xparams.B_t
     if b > 0.0 and in_contact > 0.0 and f_ref < f_d:
         v = zeta[0] * dx[0] + zeta[1] * dx[1] + zeta[2] * dx[2]
         for r in range(3):
             dF[r] -= b * v * zeta[r]
 
 
-@njit("float64(float64[:], float64, float64[:], float64[:])", **_OPTS)
+@njit(**_OPTS)
 def grazing_scale(xparams, in_contact, F_e, zeta):
     """k_f's scale: (c_graze / c)^2 in contact where c = |zeta . F_e| / ||F_e|| < c_graze,
     at most GRAZE_MAX; else 1 (see the module)."""
-    c0 = xparams[X_GRAZE]
+    c0 = xparams.c_graze
     mag = math.sqrt(F_e[0] * F_e[0] + F_e[1] * F_e[1] + F_e[2] * F_e[2])
     if c0 <= 0.0 or in_contact <= 0.0 or mag < GRAZE_MIN_FORCE:
         return 1.0
@@ -165,19 +151,21 @@ def grazing_scale(xparams, in_contact, F_e, zeta):
     return min(GRAZE_MAX, (c0 / max(c, 1e-12)) ** 2)
 
 
-@njit("void(float64[:], float64[:], float64[:], float64[:], float64[:], float64[:], "
-      "float64[:], float64[:], float64[:])", **_OPTS)
+@njit(**_OPTS)
 def extended_force(xparams, x, p_d, dp_d, zeta, gains, cam, last, dF):
     """dF [N]: the extended law's Cartesian force, added to the paper's F_c (see module);
-    `last` (3) holds the previous tick's, and becomes this one's (the rate limit)."""
+    `last` (3) holds the previous tick's, and becomes this one's (the rate limit).
+    `gains`, `cam`: GAINS and CAMERA records."""
     dF[0], dF[1], dF[2] = 0.0, 0.0, 0.0
-    k_ff = xparams[X_FF]
+    k_ff = xparams.K_ff
     if k_ff != 0.0 and (dp_d[0] != 0.0 or dp_d[1] != 0.0):
-        R, t = cam[C_R:C_R + 9], cam[C_T:C_T + 3]
-        z = R[6] * x[0] + R[7] * x[1] + R[8] * x[2] + t[2]
+        R, t = cam.R, cam.t
+        z = R[2, 0] * x[0] + R[2, 1] * x[1] + R[2, 2] * x[2] + t[2]
         # rows of the 3x3 system [a_1; a_2; zeta] dx_d = [z du; z dv; 0], a_i = R_i - p_i r_3
-        m00, m01, m02 = R[0] - p_d[0] * R[6], R[1] - p_d[0] * R[7], R[2] - p_d[0] * R[8]
-        m10, m11, m12 = R[3] - p_d[1] * R[6], R[4] - p_d[1] * R[7], R[5] - p_d[1] * R[8]
+        m00, m01, m02 = (R[0, 0] - p_d[0] * R[2, 0], R[0, 1] - p_d[0] * R[2, 1],
+                         R[0, 2] - p_d[0] * R[2, 2])
+        m10, m11, m12 = (R[1, 0] - p_d[1] * R[2, 0], R[1, 1] - p_d[1] * R[2, 1],
+                         R[1, 2] - p_d[1] * R[2, 2])
         m20, m21, m22 = zeta[0], zeta[1], zeta[2]
         det = (m00 * (m11 * m22 - m12 * m21) - m01 * (m10 * m22 - m12 * m20)
                + m02 * (m10 * m21 - m11 * m20))
@@ -185,29 +173,28 @@ def extended_force(xparams, x, p_d, dp_d, zeta, gains, cam, last, dF):
         v0 = (b0 * (m11 * m22 - m12 * m21) - m01 * (b1 * m22) + m02 * (b1 * m21)) / det
         v1 = (m00 * (b1 * m22) - b0 * (m10 * m22 - m12 * m20) - m02 * (b1 * m20)) / det
         v2 = (-m00 * b1 * m21 + m01 * b1 * m20 + b0 * (m10 * m21 - m11 * m20)) / det
-        Kv, KI = gains[G_KV:G_KV + 3], gains[G_KI:G_KI + 3]
+        Kv, KI = gains.K_v, gains.K_I
         # K_v dx_d + (I - zeta zeta^T) K_I dx_d
         k0, k1, k2 = KI[0] * v0, KI[1] * v1, KI[2] * v2
         zk = zeta[0] * k0 + zeta[1] * k1 + zeta[2] * k2
         dF[0] += k_ff * (Kv[0] * v0 + k0 - zk * zeta[0])
         dF[1] += k_ff * (Kv[1] * v1 + k1 - zk * zeta[1])
         dF[2] += k_ff * (Kv[2] * v2 + k2 - zk * zeta[2])
-    step = xparams[X_FF_RATE]
+    step = xparams.ff_rate
     for r in range(3):
         dF[r] = min(last[r] + step, max(last[r] - step, dF[r]))
         last[r] = dF[r]
 
 
-@njit("void(float64[:], float64[:, :], float64[:, :], float64[:, :], float64[:], "
-      "float64[:], float64[:], float64[:])", **_OPTS)
-def axis_hold_torque(xparams, M, J, Jw, axis, dq, out, tau):
+@njit(**_OPTS)
+def axis_hold_torque(xparams, M, J, Jw, axis, dq, Lam, tau):
     """tau += N^T J_w^T (K_o (a x a_0) - B_o J_w dq): the tool's axis held in the nullspace
-    (see the module); Lambda from the law's output `out`."""
-    k_o, b_o = xparams[X_KO], xparams[X_BO]
+    (see the module); `Lam` (3, 3) the law's Lambda."""
+    k_o, b_o = xparams.K_o, xparams.B_o
     if k_o == 0.0 and b_o == 0.0:
         return
     n = 7
-    a0 = xparams[X_AXIS:X_AXIS + 3]
+    a0 = xparams.axis
     e0 = axis[1] * a0[2] - axis[2] * a0[1]  # a x a_0: the rotation bringing a onto a_0
     e1 = axis[2] * a0[0] - axis[0] * a0[2]
     e2 = axis[0] * a0[1] - axis[1] * a0[0]
@@ -227,9 +214,8 @@ def axis_hold_torque(xparams, M, J, Jw, axis, dq, out, tau):
         y0 += X[k, 0] * t_o[k]
         y1 += X[k, 1] * t_o[k]
         y2 += X[k, 2] * t_o[k]
-    Lam = out[O_LAMBDA:O_LAMBDA + 9]
-    l0 = Lam[0] * y0 + Lam[1] * y1 + Lam[2] * y2
-    l1 = Lam[3] * y0 + Lam[4] * y1 + Lam[5] * y2
-    l2 = Lam[6] * y0 + Lam[7] * y1 + Lam[8] * y2
+    l0 = Lam[0, 0] * y0 + Lam[0, 1] * y1 + Lam[0, 2] * y2
+    l1 = Lam[1, 0] * y0 + Lam[1, 1] * y1 + Lam[1, 2] * y2
+    l2 = Lam[2, 0] * y0 + Lam[2, 1] * y1 + Lam[2, 2] * y2
     for k in range(n):
         tau[k] += t_o[k] - (J[0, k] * l0 + J[1, k] * l1 + J[2, k] * l2)

@@ -9,10 +9,12 @@ arrays, and a tick made of some hundred of them could not keep 15x real time.
 `tests/test_control.py` holds the kernels to the literal formulas (every matrix formed
 with numpy) within 1e-9.
 
-Arrays are passed packed, in the layouts of `layout.py` (`Gains.packed`,
-`PinholeCamera.packed`). Signatures are explicit ('A' layout: any strides), so each
-kernel is compiled once, at import, and cached on disk (`__pycache__`); the first import
-on a machine takes ~10 s.
+Parameters, state and a tick's terms are named records (`records.py`): the kernels read
+and write them by field, and hand nested records on to each other. The entry points that
+Python calls with flat float64 buffers (`law`, and the step's in step.py) have explicit
+signatures ('A' layout: any strides), so they are compiled once, at import; the kernels
+taking records are compiled for the record types they meet (once: the types are fixed).
+All are cached on disk (`__pycache__`); the first import on a machine takes ~10 s.
 Every kernel releases the GIL: the viewer's threads run while the loop computes.
 """
 
@@ -23,44 +25,8 @@ import math
 import numpy as np
 from numba import njit
 
-from .layout import (
-    A1,
-    A2,
-    C_R,
-    C_RINV,
-    C_T,
-    F_APPROACH,
-    F_DT,
-    F_FD,
-    F_RAMP,
-    F_RELEASE,
-    F_THRESHOLD,
-    F_TOUCH,
-    F_TOUCH_S,
-    G_BD,
-    G_KD,
-    G_KF,
-    G_KI,
-    G_KS,
-    G_KV,
-    KERNEL_OPTS,
-    NQ,
-    O_DX,
-    O_FC,
-    O_FNET,
-    O_FT,
-    O_LAMBDA,
-    O_PIX,
-    O_TAU,
-    O_TAU_NULL,
-    O_V,
-    O_ZETA,
-    S_CONTACT,
-    S_FREF,
-    S_REFLEX,
-    S_TICKS,
-    S_TOUCH,
-)
+from .layout import A1, A2, KERNEL_OPTS, NQ
+from .records import CAMERA, GAINS, TICK
 
 LAMBDA_EIG_MIN = 1e-3  # [1/kg] smallest eigenvalue of J M^-1 J^T kept: below it (J near
 # singular) the task inertia is damped, (J M^-1 J^T + delta I)^-1, never infinite
@@ -103,14 +69,15 @@ def _solve_spd(M, B, X):
             X[i, c] = s / L[i, i]
 
 
-@njit(_sig("void", _A1, "float64", "float64", _A1), **_OPTS)
+@njit(**_OPTS)
 def line_of_sight(cam, e0, e1, zeta):
     """zeta of Property 1: the unit ray R^-1 eta through eta = (e0, e1, 1), away from the
-    camera (the normalised third row of [d_1 d_2 r_3]^-1; see law.py)."""
-    Ri = cam[C_RINV:C_RINV + 9]
-    z0 = Ri[0] * e0 + Ri[1] * e1 + Ri[2]
-    z1 = Ri[3] * e0 + Ri[4] * e1 + Ri[5]
-    z2 = Ri[6] * e0 + Ri[7] * e1 + Ri[8]
+    camera (the normalised third row of [d_1 d_2 r_3]^-1; see law.py). `cam`: a CAMERA
+    record."""
+    Ri = cam.R_inv
+    z0 = Ri[0, 0] * e0 + Ri[0, 1] * e1 + Ri[0, 2]
+    z1 = Ri[1, 0] * e0 + Ri[1, 1] * e1 + Ri[1, 2]
+    z2 = Ri[2, 0] * e0 + Ri[2, 1] * e1 + Ri[2, 2]
     n = math.sqrt(z0 * z0 + z1 * z1 + z2 * z2)
     zeta[0], zeta[1], zeta[2] = z0 / n, z1 / n, z2 / n
 
@@ -134,9 +101,10 @@ def desired_force(F_e, zeta, f_d, direction, blend, F_d):
     F_d[0], F_d[1], F_d[2] = f_d * u0 / n, f_d * u1 / n, f_d * u2 / n
 
 
-@njit(_sig("float64", _A1, _A1, _A1, _A1, _A1, _A1), **_OPTS)
+@njit(**_OPTS)
 def force_reference(params, state, F_e, zeta, dx, gains):
-    """f_d shaped for a gentle touch (see Loop); updates `state` (S_*), returns the shaped f_d.
+    """f_d shaped for a gentle touch (see Loop); updates `state` (a CONTROLLER_STATE
+    record), returns the shaped f_d. `params`: FORCE_PARAMS, `gains`: GAINS records.
 
     Before contact the push along zeta is at most f_a = zeta^T K_v zeta v_approach / k_f
     (terminal speed v_approach). A touch becomes contact when ||F_e|| exceeds the threshold
@@ -144,39 +112,39 @@ def force_reference(params, state, F_e, zeta, dx, gains):
     stalled (zeta^T dx below v_approach / 2) for `touch_s` seconds: a touch so soft that it
     settles at f_a, below the threshold. In contact, ||F_e|| above min(threshold, touch f_a)
     keeps it; the reference rises to f_d at `ramp` N/s; contact lost for `release` s
-    returns to the approach. While the force-bound reflex is on (S_REFLEX) the reference is
+    returns to the approach. While the force-bound reflex is on (`reflex`) the reference is
     0 and the contact is forgotten: it is found again, and ramped again, once released.
     """
-    f_d, dt, v_a = params[F_FD], params[F_DT], params[F_APPROACH]
-    Kv = gains[G_KV:G_KV + 3]
+    f_d, dt, v_a = params.f_d, params.dt, params.approach_speed
+    Kv = gains.K_v
     k_v = zeta[0] * (Kv[0] * zeta[0]) + zeta[1] * (Kv[1] * zeta[1]) + zeta[2] * (Kv[2] * zeta[2])
-    f_approach = min(f_d, k_v * v_a / gains[G_KF])
-    soft = params[F_TOUCH] * f_approach
+    f_approach = min(f_d, k_v * v_a / gains.k_f)
+    soft = params.touch * f_approach
     mag = math.sqrt(F_e[0] * F_e[0] + F_e[1] * F_e[1] + F_e[2] * F_e[2])
-    if state[S_REFLEX] > 0.0:
-        state[S_CONTACT], state[S_TICKS], state[S_TOUCH], state[S_FREF] = 0.0, 0.0, 0.0, 0.0
+    if state.reflex > 0.0:
+        state.contact, state.ticks, state.touch, state.f_ref = 0.0, 0.0, 0.0, 0.0
         return 0.0
-    if state[S_CONTACT] > 0.0:
-        if mag > min(params[F_THRESHOLD], soft):
-            state[S_TICKS] = 0.0
+    if state.contact > 0.0:
+        if mag > min(params.threshold, soft):
+            state.ticks = 0.0
         else:
-            state[S_TICKS] += 1.0
-            if state[S_TICKS] * dt > params[F_RELEASE]:
-                state[S_CONTACT], state[S_TOUCH] = 0.0, 0.0
+            state.ticks += 1.0
+            if state.ticks * dt > params.release:
+                state.contact, state.touch = 0.0, 0.0
     else:
         push = zeta[0] * F_e[0] + zeta[1] * F_e[1] + zeta[2] * F_e[2]
         v_zeta = zeta[0] * dx[0] + zeta[1] * dx[1] + zeta[2] * dx[2]
         if push > soft and v_zeta < 0.5 * v_a:
-            state[S_TOUCH] += 1.0
+            state.touch += 1.0
         else:
-            state[S_TOUCH] = 0.0
-        if mag > params[F_THRESHOLD] or state[S_TOUCH] * dt >= params[F_TOUCH_S]:
-            state[S_CONTACT], state[S_TICKS] = 1.0, 0.0
-    if state[S_CONTACT] == 0.0:
-        state[S_FREF] = f_approach
+            state.touch = 0.0
+        if mag > params.threshold or state.touch * dt >= params.touch_s:
+            state.contact, state.ticks = 1.0, 0.0
+    if state.contact == 0.0:
+        state.f_ref = f_approach
     else:
-        state[S_FREF] = min(f_d, max(state[S_FREF], f_approach) + params[F_RAMP] * dt)
-    return state[S_FREF]
+        state.f_ref = min(f_d, max(state.f_ref, f_approach) + params.ramp * dt)
+    return state.f_ref
 
 
 @njit(_sig("boolean", _A1, _A1, _A1, "float64", _A1), **_OPTS)
@@ -220,32 +188,12 @@ def _smallest_eigenvalue(a, b, c, e, f, i):
     return q + 2.0 * p * math.cos(math.acos(r) / 3.0 + 2.0 * math.pi / 3.0)
 
 
-_LAW_ARGS = (_A2, _A2, _A2, _A2, _A1, _A1,  # J, M, C, dJ, g, x
-             _A1, _A1, _A1, _A1, _A1,  # q, dq, p, F_e, tau_e
-             _A1, _A1, _A1,  # p_d, F_d, q_d
-             _A1, _A1, "boolean", _A1, _A1)  # gains, cam, project_force, zeta, out
-
-
-@njit(_sig("void", *_LAW_ARGS), **_OPTS)
-def law(J, M, C, dJ, g, x, q, dq, p, F_e, tau_e, p_d, F_d, q_d, gains, cam, project_force,
-        zeta, out):
-    """HVFC (project_force) or PVFC: tau_c and its terms into `out` (layout O_*).
-
-    `zeta`: the line of sight, or NaN to compute it here. The steps, with the identities
-    of law.py's docstring (exact; the tests hold them to the literal formulas):
-
-        X = M^-1 J^T,  Lambda = (J X)^-1,  J_N = X Lambda,  dx = J dq,  w = J_N dx
-        -Lambda Jdot dq - Lambda J M^-1 tau_e - Omega dx
-            = -Lambda [Jdot (dq - w) + X^T (tau_e + C w)]          (Omega dx, 13)
-        D K_s p~ = R^T K_s p~ - r_3 (eta^T K_s p~)                   (Property 1)
-        k_f zeta zeta^T F~ + Dbar^+ Dbar^T K_I dx = K_I dx + (k_f zeta^T F~ - zeta^T K_I dx) zeta
-        M N tau_n = J^T (J_N^T h) - h,  h = B_d dq + K_d (q - q_d)   (10)
-        tau = J^T F_c + M N tau_n + C dq + g                          (8)
-    """
+@njit(**_OPTS)
+def _task_inertia(J, M, X, Lam):
+    """X = M^-1 J^T, and Lambda = (J M^-1 J^T)^-1 into `Lam` (3, 3) by the adjugate
+    (symmetric), damped where J is near singular."""
     n = NQ
-    X = np.empty((n, 3))
     _solve_spd(M, J, X)  # M^-1 J^T
-    # Lambda = (J M^-1 J^T)^-1 by the adjugate (symmetric)
     A = np.empty((3, 3))
     for r in range(3):
         for c in range(3):
@@ -261,68 +209,71 @@ def law(J, M, C, dJ, g, x, q, dq, p, F_e, tau_e, p_d, F_d, q_d, gains, cam, proj
     c00, c01, c02 = e * i_ - f * f, c_ * f - b * i_, b * f - c_ * e
     c11, c12, c22 = a * i_ - c_ * c_, b * c_ - a * f, a * e - b * b
     s = 1.0 / (a * c00 + b * c01 + c_ * c02)
-    Lam = out[O_LAMBDA:O_LAMBDA + 9]
-    Lam[0], Lam[1], Lam[2] = c00 * s, c01 * s, c02 * s
-    Lam[3], Lam[4], Lam[5] = c01 * s, c11 * s, c12 * s
-    Lam[6], Lam[7], Lam[8] = c02 * s, c12 * s, c22 * s
-    JN = np.empty((n, 3))  # J_N = M^-1 J^T Lambda
-    for k in range(n):
-        for cc in range(3):
-            JN[k, cc] = X[k, 0] * Lam[cc] + X[k, 1] * Lam[3 + cc] + X[k, 2] * Lam[6 + cc]
-    dx = out[O_DX:O_DX + 3]
-    for r in range(3):
-        s = 0.0
-        for k in range(n):
-            s += J[r, k] * dq[k]
-        dx[r] = s
+    Lam[0, 0], Lam[0, 1], Lam[0, 2] = c00 * s, c01 * s, c02 * s
+    Lam[1, 0], Lam[1, 1], Lam[1, 2] = c01 * s, c11 * s, c12 * s
+    Lam[2, 0], Lam[2, 1], Lam[2, 2] = c02 * s, c12 * s, c22 * s
+
+
+@njit(**_OPTS)
+def _compensation(J, C, dJ, dq, tau_e, X, JN, dx, u):
+    """u = Jdot (dq - w) + X^T (tau_e + C w), w = J_N dx: Lambda u is the model
+    compensation Lambda Jdot dq + Lambda J M^-1 tau_e + Omega dx of (13)."""
+    n = NQ
     w = np.empty(n)  # J_N dx
     for k in range(n):
         w[k] = JN[k, 0] * dx[0] + JN[k, 1] * dx[1] + JN[k, 2] * dx[2]
-    # u = Jdot (dq - w) + X^T (tau_e + C w)
     bvec = np.empty(n)
     for k in range(n):
         s = tau_e[k]
         for j in range(n):
             s += C[k, j] * w[j]
         bvec[k] = s
-    u = np.empty(3)
     for r in range(3):
         s = 0.0
         for k in range(n):
             s += dJ[r, k] * (dq[k] - w[k]) + X[k, r] * bvec[k]
         u[r] = s
 
-    # Property 1: p~ = (du, dv, 0), eta = (e0, e1, 1), zeta = R^-1 eta / ||.||
-    R, t = cam[C_R:C_R + 9], cam[C_T:C_T + 3]
+
+@njit(**_OPTS)
+def _control_force(t, gains, cam, project_force, u):
+    """F_c (13) and F_net into the law's terms `t.law`, from dx, Lambda and u = the model
+    compensation over Lambda: Property 1 with p~ = (du, dv, 0), eta = (e0, e1, 1)."""
+    o, m, ref = t.law, t.meas, t.refs
+    p, p_d, dx, Lam, R = m.p, ref.p_d, o.dx, o.Lambda, cam.R
     du, dv = p[0] - p_d[0], p[1] - p_d[1]
     e0, e1 = 0.5 * (p[0] + p_d[0]), 0.5 * (p[1] + p_d[1])
-    z = out[O_ZETA:O_ZETA + 3]
-    if math.isnan(zeta[0]):
+    z = o.zeta
+    if math.isnan(z[0]):
         line_of_sight(cam, e0, e1, z)
-    else:
-        z[0], z[1], z[2] = zeta[0], zeta[1], zeta[2]
-    Ks, Kv, KI, k_f = gains[G_KS:G_KS + 3], gains[G_KV:G_KV + 3], gains[G_KI:G_KI + 3], \
-        gains[G_KF]
-    Ksp0, Ksp1 = Ks[0] * du, Ks[1] * dv  # K_s p~
+    Ks, Kv, KI, k_f = gains.K_s, gains.K_v, gains.K_I, gains.k_f * t.k_f
+    Ksp0, Ksp1 = (Ks[0] * t.k_s) * du, (Ks[1] * t.k_s) * dv  # K_s p~
     eta_Ksp = e0 * Ksp0 + e1 * Ksp1
-    Ft = out[O_FT:O_FT + 3]
+    Ft = o.F_tilde
     for r in range(3):
-        Ft[r] = F_e[r] - F_d[r]
+        Ft[r] = m.F_e[r] - ref.F_d[r]
     zKIdx = z[0] * KI[0] * dx[0] + z[1] * KI[1] * dx[1] + z[2] * KI[2] * dx[2]
     zFt = z[0] * Ft[0] + z[1] * Ft[1] + z[2] * Ft[2]
-    Fc, Fnet = out[O_FC:O_FC + 3], out[O_FNET:O_FNET + 3]
+    Fc, Fnet = o.F_c, o.F_net
     for r in range(3):
-        lam_u = Lam[3 * r] * u[0] + Lam[3 * r + 1] * u[1] + Lam[3 * r + 2] * u[2]
-        DKsp = R[r] * Ksp0 + R[3 + r] * Ksp1 - R[6 + r] * eta_Ksp
+        lam_u = Lam[r, 0] * u[0] + Lam[r, 1] * u[1] + Lam[r, 2] * u[2]
+        DKsp = R[0, r] * Ksp0 + R[1, r] * Ksp1 - R[2, r] * eta_Ksp
         if project_force:  # k_f zeta zeta^T F~ + (I - zeta zeta^T) K_I dx
             proj = KI[r] * dx[r] + (k_f * zFt - zKIdx) * z[r]
         else:  # PVFC: k_f F~ + (I - zeta zeta^T) K_I dx
             proj = k_f * Ft[r] + KI[r] * dx[r] - zKIdx * z[r]
         Fnet[r] = -(Kv[r] * dx[r] + DKsp + proj)
         Fc[r] = Fnet[r] - lam_u  # (13)
+    o.p_tilde[0], o.p_tilde[1], o.eta[0], o.eta[1] = du, dv, e0, e1
 
-    # (10) with M_d = M: M N tau_n = J^T (J_N^T h) - h
-    Bd, Kd = gains[G_BD:G_BD + n], gains[G_KD:G_KD + n]
+
+@njit(**_OPTS)
+def _torque(J, C, g, q, dq, t, gains, JN):
+    """tau (8) and M N tau_n (10, M_d = M: J^T (J_N^T h) - h, h = B_d dq + K_d (q - q_d))
+    into the law's terms, from F_c."""
+    n = NQ
+    o = t.law
+    Bd, Kd, q_d, Fc = gains.B_d, gains.K_d, t.refs.q_d, o.F_c
     h = np.empty(n)
     for k in range(n):
         h[k] = Bd[k] * dq[k] + Kd[k] * (q[k] - q_d[k])
@@ -331,7 +282,7 @@ def law(J, M, C, dJ, g, x, q, dq, p, F_e, tau_e, p_d, F_d, q_d, gains, cam, proj
         jh0 += JN[k, 0] * h[k]
         jh1 += JN[k, 1] * h[k]
         jh2 += JN[k, 2] * h[k]
-    tau, tn = out[O_TAU:O_TAU + n], out[O_TAU_NULL:O_TAU_NULL + n]
+    tau, tn = o.tau, o.tau_null
     for k in range(n):
         tn[k] = J[0, k] * jh0 + J[1, k] * jh1 + J[2, k] * jh2 - h[k]
         s = J[0, k] * Fc[0] + J[1, k] * Fc[1] + J[2, k] * Fc[2] + tn[k] + g[k]
@@ -339,10 +290,61 @@ def law(J, M, C, dJ, g, x, q, dq, p, F_e, tau_e, p_d, F_d, q_d, gains, cam, proj
             s += C[k, j] * dq[j]
         tau[k] = s  # (8)
 
-    # V = 1/2 dx^T Lambda dx + 1/2 z_depth p~^T K_s p~,  z_depth = r_3^T x + t_3
-    depth = R[6] * x[0] + R[7] * x[1] + R[8] * x[2] + t[2]
+
+@njit(**_OPTS)
+def _lyapunov(x, t, gains, cam):
+    """V = 1/2 dx^T Lambda dx + 1/2 z_depth p~^T K_s p~, z_depth = r_3^T x + t_3."""
+    o = t.law
+    R, dx, Lam = cam.R, o.dx, o.Lambda
+    du, dv = o.p_tilde[0], o.p_tilde[1]
+    Ksp0, Ksp1 = (gains.K_s[0] * t.k_s) * du, (gains.K_s[1] * t.k_s) * dv
+    depth = R[2, 0] * x[0] + R[2, 1] * x[1] + R[2, 2] * x[2] + cam.t[2]
     dLd = 0.0
     for r in range(3):
-        dLd += dx[r] * (Lam[3 * r] * dx[0] + Lam[3 * r + 1] * dx[1] + Lam[3 * r + 2] * dx[2])
-    out[O_V] = 0.5 * dLd + 0.5 * depth * (du * Ksp0 + dv * Ksp1)
-    out[O_PIX], out[O_PIX + 1], out[O_PIX + 2], out[O_PIX + 3] = du, dv, e0, e1
+        dLd += dx[r] * (Lam[r, 0] * dx[0] + Lam[r, 1] * dx[1] + Lam[r, 2] * dx[2])
+    o.V = 0.5 * dLd + 0.5 * depth * (du * Ksp0 + dv * Ksp1)
+
+
+@njit(**_OPTS)
+def run_law(J, M, C, dJ, g, x, q, dq, t, gains, cam, project_force):
+    """HVFC (project_force) or PVFC at the tick `t` (a TICK record): tau_c and its terms
+    into `t.law`, K_s and k_f scaled by `t.k_s`, `t.k_f`; `t.law.zeta` the line of sight,
+    or NaN to compute it here. The steps, with the identities of law.py's docstring
+    (exact; the tests hold them to the literal formulas):
+
+        X = M^-1 J^T,  Lambda = (J X)^-1,  J_N = X Lambda,  dx = J dq,  w = J_N dx
+        -Lambda Jdot dq - Lambda J M^-1 tau_e - Omega dx
+            = -Lambda [Jdot (dq - w) + X^T (tau_e + C w)]          (Omega dx, 13)
+        D K_s p~ = R^T K_s p~ - r_3 (eta^T K_s p~)                   (Property 1)
+        k_f zeta zeta^T F~ + Dbar^+ Dbar^T K_I dx = K_I dx + (k_f zeta^T F~ - zeta^T K_I dx) zeta
+        M N tau_n = J^T (J_N^T h) - h,  h = B_d dq + K_d (q - q_d)   (10)
+        tau = J^T F_c + M N tau_n + C dq + g                          (8)
+    """
+    n = NQ
+    o = t.law
+    X = np.empty((n, 3))
+    Lam = o.Lambda
+    _task_inertia(J, M, X, Lam)
+    JN = np.empty((n, 3))  # J_N = M^-1 J^T Lambda
+    for k in range(n):
+        for cc in range(3):
+            JN[k, cc] = X[k, 0] * Lam[0, cc] + X[k, 1] * Lam[1, cc] + X[k, 2] * Lam[2, cc]
+    dx = o.dx
+    for r in range(3):
+        s = 0.0
+        for k in range(n):
+            s += J[r, k] * dq[k]
+        dx[r] = s
+    u = np.empty(3)
+    _compensation(J, C, dJ, dq, t.meas.tau_e, X, JN, dx, u)
+    _control_force(t, gains, cam, project_force, u)
+    _torque(J, C, g, q, dq, t, gains, JN)
+    _lyapunov(x, t, gains, cam)
+
+
+@njit(_sig("void", _A2, _A2, _A2, _A2, _A1, _A1, _A1, _A1, _A1, _A1, _A1, "boolean"),
+      **_OPTS)
+def law(J, M, C, dJ, g, x, q, dq, tick, gains, cam, project_force):
+    """`run_law` from flat buffers: `tick` a TICK record, `gains` GAINS, `cam` CAMERA."""
+    run_law(J, M, C, dJ, g, x, q, dq, tick.view(TICK)[0], gains.view(GAINS)[0],
+            cam.view(CAMERA)[0], project_force)

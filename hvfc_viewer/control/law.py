@@ -38,6 +38,7 @@ from ..rig.robot import NQ, DynamicsTerms
 from ..rig.scene import ConfigError, number
 from . import kernels as kn
 from . import layout
+from .records import GAINS, LAW_TERMS, TICK, Packed, span
 
 PAPER_GAINS = dict(K_s=0.00012, K_v=10.0, K_I=34.0, k_f=1.0,
                    B_d=(8.0, 8.0, 8.0, 8.0, 8.0, 5.0, 5.0), K_d=(4.0, 4.0, 4.0, 4.0, 2.0, 2.0, 2.0))
@@ -90,15 +91,19 @@ class Gains:
     k_f: float  # [-] force gain
     B_d: np.ndarray  # (7,) [N m s / rad] nullspace damping
     K_d: np.ndarray  # (7,) [N m / rad] nullspace stiffness
-    # All of them in one array, for the compiled law (layout kernels.G_*).
-    packed: np.ndarray = field(init=False, repr=False, compare=False)
+    # All of them in one record, for the compiled law (records.GAINS).
+    packed: Packed = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
-        packed = np.concatenate([np.ravel(self.K_s), np.ravel(self.K_v), np.ravel(self.K_I),
-                                 [self.k_f], np.ravel(self.B_d), np.ravel(self.K_d)])
-        if packed.shape != (layout.G_SIZE,):
-            raise ConfigError(f"gains: expected 3 + 3 + 3 + 1 + 7 + 7 numbers, got {packed.size}")
-        object.__setattr__(self, "packed", packed.astype(np.float64))
+        packed = Packed(GAINS)
+        for name in GAINS.names:
+            value = np.asarray(getattr(self, name), dtype=np.float64)
+            want = GAINS.fields[name][0].shape
+            if value.shape != want and not (value.size == 1 and want == ()):
+                raise ConfigError(f"gains: {name} expected {want or 'a number'}, got shape "
+                                  f"{value.shape}")
+            packed.fields[name] = value
+        object.__setattr__(self, "packed", packed)
 
     @classmethod
     def make(cls, K_s=PAPER_GAINS["K_s"], K_v=PAPER_GAINS["K_v"], K_I=PAPER_GAINS["K_I"],
@@ -157,18 +162,19 @@ class References:
         # (dq_d = ddq_d = 0)
 
 
-def _view(offset: int, size: int, doc: str, shape: tuple | None = None) -> property:
-    """A read-only attribute: LawOutput.values[offset:offset + size] (reshaped)."""
+def _view(name: str, doc: str) -> property:
+    """A read-only attribute: the law term `name` (records.LAW_TERMS) of LawOutput.values."""
+    where, shape = span(LAW_TERMS, name)
+
     def get(self) -> np.ndarray:
-        v = self.values[offset:offset + size]
-        return v if shape is None else v.reshape(shape)
+        return self.values[where].reshape(shape)
 
     return property(get, doc=doc)
 
 
 class LawOutput:
     """The torque and the law's intermediate terms (for plots, logs and tests): views into
-    the kernel's packed output (layout `kernels.O_*`).
+    the kernel's output, a LAW_TERMS record (`values`, flat).
 
     D, p_tilde, J_N, N and Omega, which no step of the torque needs as matrices, are built
     on demand.
@@ -177,36 +183,39 @@ class LawOutput:
     __slots__ = ("values", "_terms", "_camera")
 
     def __init__(self, values: np.ndarray, terms: DynamicsTerms, camera: PinholeCamera) -> None:
-        self.values = values  # (kernels.O_SIZE,) packed
+        self.values = values  # a LAW_TERMS record's flat buffer
         self._terms = terms
         self._camera = camera
 
     def __repr__(self) -> str:
         return f"LawOutput(tau={self.tau!r}, F_c={self.F_c!r}, V={self.V!r})"
 
-    tau = _view(layout.O_TAU, NQ, "(7,) [Nm] tau_c of eq. (8), before any limit.")
-    F_c = _view(layout.O_FC, 3, "(3,) [N] hybrid control force, eq. (13).")
-    tau_null = _view(layout.O_TAU_NULL, NQ, "(7,) [Nm] M N tau_n.")
-    zeta = _view(layout.O_ZETA, 3, "(3,) unit line of sight of the force loop.")
-    Lambda = _view(layout.O_LAMBDA, 9, "(3,3) task-space inertia (J M^-1 J^T)^-1.", (3, 3))
-    dx = _view(layout.O_DX, 3, "(3,) [m/s] tool-tip velocity J dq.")
-    F_tilde = _view(layout.O_FT, 3, "(3,) [N] F_e - F_d.")
+    tau = _view("tau", "(7,) [Nm] tau_c of eq. (8), before any limit.")
+    F_c = _view("F_c", "(3,) [N] hybrid control force, eq. (13).")
+    tau_null = _view("tau_null", "(7,) [Nm] M N tau_n.")
+    zeta = _view("zeta", "(3,) unit line of sight of the force loop.")
+    Lambda = _view("Lambda", "(3,3) task-space inertia (J M^-1 J^T)^-1.")
+    dx = _view("dx", "(3,) [m/s] tool-tip velocity J dq.")
+    F_tilde = _view("F_tilde", "(3,) [N] F_e - F_d.")
+    _V = _view("V", "")
+    _p_tilde = _view("p_tilde", "")
+    _eta = _view("eta", "")
 
     @property
     def V(self) -> float:
         """[J] vision-subspace Lyapunov function 1/2 dx^T Lambda dx + 1/2 z p~^T K_s p~."""
-        return float(self.values[layout.O_V])
+        return float(self._V)
 
     @property
     def p_tilde(self) -> np.ndarray:
         """(3,) [px] p - p_d (third entry 0)."""
-        du, dv = self.values[layout.O_PIX:layout.O_PIX + 2]
+        du, dv = self._p_tilde
         return np.array((du, dv, 0.0))
 
     @property
     def D(self) -> np.ndarray:
         """(3,3) D = A^T + 1/2 r_3 p~^T = R^T - r_3 eta^T of Property 1 (3rd column 0)."""
-        e0, e1 = self.values[layout.O_PIX + 2:layout.O_PIX + 4]
+        e0, e1 = self._eta
         R = self._camera.R
         return R.T - np.outer(R[2], (e0, e1, 1.0))
 
@@ -237,14 +246,31 @@ def line_of_sight(camera: PinholeCamera, p, p_d) -> np.ndarray:
 _NO_ZETA = np.full(3, np.nan)  # the law computes zeta itself
 
 
+def _tick_template() -> np.ndarray:
+    """A TICK record for the law alone: K_s and k_f unscaled, zeta for the law to compute."""
+    tick = Packed(TICK)
+    tick.fields.k_s, tick.fields.k_f = 1.0, 1.0
+    tick.at("law.zeta")[:] = np.nan
+    return tick.buf
+
+
+_TICK = _tick_template()
+# The law's inputs in a TICK record, and its terms (quick to fill: the public law's call)
+_P, _F_E, _TAU_E, _P_D, _F_D, _Q_D, _ZETA, _TERMS = (
+    span(TICK, name)[0] for name in ("meas.p", "meas.F_e", "meas.tau_e", "refs.p_d",
+                                     "refs.F_d", "refs.q_d", "law.zeta", "law"))
+
+
 def _law(terms: DynamicsTerms, meas: Measurements, ref: References, gains: Gains,
          camera: PinholeCamera, project_force: bool, zeta: np.ndarray | None) -> LawOutput:
-    out = np.empty(layout.O_SIZE)
-    zeta = _NO_ZETA if zeta is None else _vector("zeta", zeta, 3)
-    kn.law(terms.J, terms.M, terms.C, terms.dJ, terms.g, terms.x, meas.q, meas.dq, meas.p,
-          meas.F_e, meas.tau_e, ref.p_d, ref.F_d, ref.q_d, gains.packed, camera.packed,
-          project_force, zeta, out)
-    return LawOutput(out, terms, camera)
+    tick = _TICK.copy()
+    tick[_P], tick[_F_E], tick[_TAU_E] = meas.p, meas.F_e, meas.tau_e
+    tick[_P_D], tick[_F_D], tick[_Q_D] = ref.p_d, ref.F_d, ref.q_d
+    if zeta is not None:
+        tick[_ZETA] = _vector("zeta", zeta, 3)
+    kn.law(terms.J, terms.M, terms.C, terms.dJ, terms.g, terms.x, meas.q, meas.dq, tick,
+           gains.packed.buf, camera.packed, project_force)
+    return LawOutput(tick[_TERMS], terms, camera)
 
 
 def hvfc(terms: DynamicsTerms, meas: Measurements, ref: References, gains: Gains,

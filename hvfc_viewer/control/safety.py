@@ -34,8 +34,6 @@ from ..rig.robot import JOINT_SPEED_LIMITS, NQ
 from ..rig.scene import ConfigError, number
 from .law import F_D_RANGE
 from .layout import (
-    A1,
-    A2,
     KERNEL_OPTS,
     LEAK,
     LIMIT_FORCE,
@@ -44,37 +42,14 @@ from .layout import (
     LIMIT_TIP_SPEED,
     N_LIMITS,
     OVERSPEED,
-    P_BDQ,
-    P_BQ,
-    P_BRAKE,
-    P_BSTOP,
-    P_DQMAX,
-    P_FADE_IN,
-    P_FADE_OUT,
-    P_FMAX,
-    P_KHOLD,
-    P_KQ,
-    P_QHI,
-    P_QLO,
-    P_QMARGIN,
-    P_REFLEX_GAIN,
-    P_SIZE,
-    P_TRIP,
-    P_VTIP,
+    REASON_LAW_ERROR,
     REASON_NON_FINITE,
     REASON_OVERSPEED,
     REASON_UNSTABLE,
-    S_OVER,
-    S_REFLEX,
-    Z_ACTIVE,
-    Z_HELD,
-    Z_REASON,
-    Z_STOP,
-    Z_STOPS,
 )
+from .records import SAFETY_PARAMS, Packed
 
 _OPTS = KERNEL_OPTS
-_A1, _A2 = A1, A2
 REFLEX_RELEASE = 0.5  # the force-bound reflex releases below this share of F_max
 REFLEX_TICKS = 3  # ... and acts once the bound has been passed this many ticks in a row
 FORCE_BOUND_FACTOR = 3.0  # the default force bound: this many times f_d
@@ -125,31 +100,33 @@ class SafetyConfig:
                               f"{self.max_force_N:g} N; at most {self.max_force_N / 1.25:g} N")
 
     def packed(self, q_lower: np.ndarray, q_upper: np.ndarray, dt: float,
-               hold_stiffness: float) -> np.ndarray:
-        """The parameters in the layout P_* (`layout.py`) for the compiled step."""
-        p = np.full(P_SIZE, np.nan)
-        p[P_FMAX] = np.nan if self.max_force_N is None else self.max_force_N
-        p[P_REFLEX_GAIN], p[P_VTIP], p[P_BRAKE] = (self.reflex_gain, self.max_tip_speed,
-                                                   self.tip_brake)
-        p[P_TRIP] = round(self.trip_ms * 1e-3 / dt)
-        p[P_BSTOP], p[P_BDQ] = self.stop_damping, self.joint_brake
-        p[P_DQMAX:P_DQMAX + NQ] = JOINT_SPEED_LIMITS
-        p[P_QLO:P_QLO + NQ], p[P_QHI:P_QHI + NQ] = q_lower, q_upper
-        p[P_QMARGIN] = math.radians(self.joint_margin_deg)
-        p[P_KQ], p[P_BQ] = self.joint_stiffness, self.joint_damping
-        p[P_KHOLD] = hold_stiffness
-        p[P_FADE_OUT], p[P_FADE_IN] = dt / VISION_FADE_OUT_S, dt / VISION_FADE_IN_S
+               hold_stiffness: float) -> Packed:
+        """The parameters (a SAFETY_PARAMS record) for the compiled step."""
+        p = Packed(SAFETY_PARAMS, np.nan)
+        f = p.fields
+        f.f_max = np.nan if self.max_force_N is None else self.max_force_N
+        f.reflex_gain, f.v_tip, f.brake = self.reflex_gain, self.max_tip_speed, self.tip_brake
+        f.trip = round(self.trip_ms * 1e-3 / dt)
+        f.b_stop, f.b_dq = self.stop_damping, self.joint_brake
+        f.dq_max = JOINT_SPEED_LIMITS
+        f.q_lo, f.q_hi = q_lower, q_upper
+        f.q_margin = math.radians(self.joint_margin_deg)
+        f.k_q, f.b_q = self.joint_stiffness, self.joint_damping
+        f.k_hold = hold_stiffness
+        f.fade_out, f.fade_in = dt / VISION_FADE_OUT_S, dt / VISION_FADE_IN_S
         return p
 
 
-@njit("float64(float64[:], float64)", **_OPTS)
+# The kernels below take `params`, a SAFETY_PARAMS record, `fstate` a CONTROLLER_STATE and
+# `zstate` a SAFETY_STATE record (records.py).
+@njit(**_OPTS)
 def force_bound(params, f_d):
     """[N] F_max: the fixed bound, or 3 f_d."""
-    f = params[P_FMAX]
+    f = params.f_max
     return FORCE_BOUND_FACTOR * f_d if math.isnan(f) else f
 
 
-@njit("void(float64[:], float64[:], float64[:], float64)", **_OPTS)
+@njit(**_OPTS)
 def update_reflex(params, fstate, F_e, f_d):
     """The force-bound reflex switches on once ||F_e|| has been above F_max for
     REFLEX_TICKS ticks in a row (a one-sample spike of the F/T reading is not a contact
@@ -157,85 +134,87 @@ def update_reflex(params, fstate, F_e, f_d):
     f_max = force_bound(params, f_d)
     mag = math.sqrt(F_e[0] * F_e[0] + F_e[1] * F_e[1] + F_e[2] * F_e[2])
     if mag > f_max:
-        fstate[S_OVER] += 1.0
-        if fstate[S_OVER] >= REFLEX_TICKS:
-            fstate[S_REFLEX] = 1.0
+        fstate.over += 1.0
+        if fstate.over >= REFLEX_TICKS:
+            fstate.reflex = 1.0
     else:
-        fstate[S_OVER] = 0.0
+        fstate.over = 0.0
         if mag < REFLEX_RELEASE * f_max:
-            fstate[S_REFLEX] = 0.0
+            fstate.reflex = 0.0
 
 
-@njit(f"int64({_A1}, {_A1}, {_A2}, {_A1}, {_A1}, {_A1}, {_A1}, {_A1}, {_A1}, float64)",
-      **_OPTS)
+@njit(**_OPTS)
 def reflexes(params, fstate, J, q, dq, dx, F_e, F_net, tau, f_d):
     """Add the reflex torques to `tau` (the law's command) in place; returns the bitmask
     of the limits that acted (bit LIMIT_k)."""
     n = NQ
     active = 0
     Fx, Fy, Fz = 0.0, 0.0, 0.0  # the Cartesian reflex force, applied through J^T
-    if fstate[S_REFLEX] > 0.0:  # force bound: F_net . u <= -gain (||F_e|| - F_max / 2)
+    if fstate.reflex > 0.0:  # force bound: F_net . u <= -gain (||F_e|| - F_max / 2)
         mag = math.sqrt(F_e[0] * F_e[0] + F_e[1] * F_e[1] + F_e[2] * F_e[2])
         if mag > 0.0:
             u0, u1, u2 = F_e[0] / mag, F_e[1] / mag, F_e[2] / mag
             a = F_net[0] * u0 + F_net[1] * u1 + F_net[2] * u2
-            a_max = -params[P_REFLEX_GAIN] * max(0.0, mag - REFLEX_RELEASE
+            a_max = -params.reflex_gain * max(0.0, mag - REFLEX_RELEASE
                                                  * force_bound(params, f_d))
             if a > a_max:
                 Fx, Fy, Fz = (a_max - a) * u0, (a_max - a) * u1, (a_max - a) * u2
         active |= 1 << LIMIT_FORCE
     speed = math.sqrt(dx[0] * dx[0] + dx[1] * dx[1] + dx[2] * dx[2])
-    v_max = params[P_VTIP]
+    v_max = params.v_tip
     if speed > v_max:  # tool-tip speed
-        b = -params[P_BRAKE] * (speed - v_max) / speed
+        b = -params.brake * (speed - v_max) / speed
         Fx, Fy, Fz = Fx + b * dx[0], Fy + b * dx[1], Fz + b * dx[2]
         active |= 1 << LIMIT_TIP_SPEED
-    margin, near = params[P_QMARGIN], 0.2 * params[P_QMARGIN]
+    margin, near = params.q_margin, 0.2 * params.q_margin
+    dq_max, q_lo, q_hi, k_q, b_q = params.dq_max, params.q_lo, params.q_hi, params.k_q, \
+        params.b_q
     for k in range(n):
         tau[k] += J[0, k] * Fx + J[1, k] * Fy + J[2, k] * Fz
-        over = abs(dq[k]) - params[P_DQMAX + k]
+        over = abs(dq[k]) - dq_max[k]
         if over > 0.0:  # joint speed
-            tau[k] -= params[P_BDQ] * math.copysign(over, dq[k])
+            tau[k] -= params.b_dq * math.copysign(over, dq[k])
             active |= 1 << LIMIT_JOINT_SPEED
-        lo, hi = params[P_QLO + k] + margin, params[P_QHI + k] - margin
+        lo, hi = q_lo[k] + margin, q_hi[k] - margin
         if q[k] < lo:  # joint position: a spring-damper inside the margin
-            tau[k] += params[P_KQ] * (lo - q[k]) - params[P_BQ] * min(dq[k], 0.0)
-            if q[k] < params[P_QLO + k] + near:
+            tau[k] += k_q * (lo - q[k]) - b_q * min(dq[k], 0.0)
+            if q[k] < q_lo[k] + near:
                 active |= 1 << LIMIT_JOINT_POSITION
         elif q[k] > hi:
-            tau[k] -= params[P_KQ] * (q[k] - hi) + params[P_BQ] * max(dq[k], 0.0)
-            if q[k] > params[P_QHI + k] - near:
+            tau[k] -= k_q * (q[k] - hi) + b_q * max(dq[k], 0.0)
+            if q[k] > q_hi[k] - near:
                 active |= 1 << LIMIT_JOINT_POSITION
     return active
 
 
-@njit(f"void({_A1}, float64)", **_OPTS)
+@njit(**_OPTS)
 def latch(zstate, reason):
     """Latch a safe stop with `reason` (an index of layout.REASONS), unless one is."""
-    if zstate[Z_STOP] == 0.0:
-        zstate[Z_STOP], zstate[Z_REASON] = 1.0, reason
-        zstate[Z_STOPS] += 1.0
+    if zstate.stop == 0.0:
+        zstate.stop, zstate.reason = 1.0, reason
+        zstate.stops += 1.0
 
 
-@njit(f"void({_A1}, {_A1}, int64)", **_OPTS)
+@njit(**_OPTS)
 def count_limits(params, zstate, active):
     """Count how long each limit has been held: +1 for each tick it acts, -LEAK for each
     tick it does not (never below 0). Held without a break, it trips after `trip` ticks;
     an oscillation that hits it now and again (more than LEAK / (1 + LEAK) of the ticks)
     trips later, a lone hit never. A count beyond `trip` latches a safe stop with that
     limit as its reason. `active` is this tick's bitmask."""
-    zstate[Z_ACTIVE] = active
+    zstate.active = active
+    held = zstate.held
     for k in range(N_LIMITS):
         if active & (1 << k):
-            zstate[Z_HELD + k] += 1.0
-            if zstate[Z_HELD + k] > params[P_TRIP]:
+            held[k] += 1.0
+            if held[k] > params.trip:
                 latch(zstate, 2.0 + k)
         else:
-            zstate[Z_HELD + k] = max(0.0, zstate[Z_HELD + k] - LEAK)
+            held[k] = max(0.0, held[k] - LEAK)
 
 
-@njit(f"boolean({_A1}, {_A1}, {_A1}, {_A1}, {_A1})", **_OPTS)
-def safe_stop(params, zstate, q, dq, g):
+@njit(**_OPTS)
+def safe_stop(params, zstate, q, dq):
     """Latch a safe stop on a non-finite state, or on a joint at OVERSPEED times its speed
     limit (a divergence under way); returns whether the robot is stopped. The caller then
     sends `stop_torque`."""
@@ -243,25 +222,33 @@ def safe_stop(params, zstate, q, dq, g):
         if not (math.isfinite(q[k]) and math.isfinite(dq[k])):
             latch(zstate, float(REASON_NON_FINITE))
             break
-        if abs(dq[k]) > OVERSPEED * params[P_DQMAX + k]:
+        if abs(dq[k]) > OVERSPEED * params.dq_max[k]:
             latch(zstate, float(REASON_OVERSPEED))
-    return zstate[Z_STOP] > 0.0
+    return zstate.stop > 0.0
 
 
-@njit(f"void({_A1}, {_A2}, {_A1}, {_A1}, {_A1})", **_OPTS)
+@njit(**_OPTS)
 def stop_torque(params, M, dq, g, tau):
     """The safe stop: gravity compensation plus joint damping, c diag(M) dq (each joint
     brought to rest with the time constant 1 / c, c = `stop_damping` [1/s]; damping dropped
     for a non-finite velocity)."""
     for k in range(NQ):
-        tau[k] = (g[k] - params[P_BSTOP] * M[k, k] * dq[k] if math.isfinite(dq[k])
+        tau[k] = (g[k] - params.b_stop * M[k, k] * dq[k] if math.isfinite(dq[k])
                   else g[k])
 
 
-def stop_unstable(zstate: np.ndarray) -> None:
+def stop_unstable(zstate) -> None:
     """Latch a safe stop because the plant's physics went unstable (called by the loop, in
-    Python, the tick it happens). Its reason replaces one latched before: the states
-    that reason was judged on came from physics that was already failing."""
-    if zstate[Z_STOP] == 0.0:
-        zstate[Z_STOPS] += 1.0
-    zstate[Z_STOP], zstate[Z_REASON] = 1.0, float(REASON_UNSTABLE)
+    Python, the tick it happens; `zstate` a SAFETY_STATE record). Its reason replaces one
+    latched before: the states that reason was judged on came from physics that was
+    already failing."""
+    if zstate.stop == 0.0:
+        zstate.stops += 1.0
+    zstate.stop, zstate.reason = 1.0, float(REASON_UNSTABLE)
+
+
+def stop_law_error(zstate) -> None:
+    """Latch a safe stop because a user's law raised (unless one is latched)."""
+    if zstate.stop == 0.0:
+        zstate.stop, zstate.reason = 1.0, float(REASON_LAW_ERROR)
+        zstate.stops += 1.0

@@ -29,15 +29,10 @@ from .extended import (
     touch_down_damping,
     touch_down_scale,
 )
-from .kernels import _solve_spd, desired_force, force_reference, guard, law, line_of_sight
+from .kernels import _solve_spd, desired_force, force_reference, guard, line_of_sight, run_law
 from .layout import (
     A1,
     A2,
-    F_BLEND,
-    F_DIR,
-    F_FD,
-    G_KF,
-    G_KS,
     KERNEL_OPTS,
     LAW_EXTENDED,
     LAW_PVFC,
@@ -45,190 +40,181 @@ from .layout import (
     LIMIT_TORQUE,
     N_LIMITS,
     NQ,
-    O_DX,
-    O_FC,
-    O_FNET,
-    O_TAU,
-    O_V,
-    P_FADE_IN,
-    P_FADE_OUT,
-    P_KHOLD,
-    R_DQ,
-    R_F_D,
-    R_F_D_REF,
-    R_F_E,
-    R_P_D,
-    R_Q,
-    R_SAFETY,
-    R_TAU,
-    R_TAU_CMD,
-    R_TAU_E,
-    R_TAU_H,
-    R_V,
-    R_W,
-    R_ZETA,
-    REASON_LAW_ERROR,
-    S_CONTACT,
-    S_FF,
-    S_HOLD,
-    S_PRESS,
-    S_W,
-    Z_STOP,
 )
-from .records import LAW_INPUTS
-from .safety import count_limits, latch, reflexes, safe_stop, stop_torque, update_reflex
+from .records import CONTROLLER_PARAMS, LAW_INPUTS, LOG_ROW, STEP_STATE, TICK
+from .safety import count_limits, reflexes, safe_stop, stop_torque, update_reflex
 
 _OPTS = KERNEL_OPTS
 _A1, _A2 = A1, A2
 STOPPED_BIT = 1 << N_LIMITS  # in the log's `safety` column: the safe stop is latched
 
-_STEP_ARGS = (_A2, _A2, _A2, _A2, _A1, _A1, _A2, _A1,  # J, M, C, dJ, g, x, J_w, the axis
-              _A1, _A1, _A1, "boolean", _A1, _A1,  # q, dq, p, seen, F_e, tau_e
-              _A1, _A1, _A1,  # p_d, dp_d, q_d
-              _A1, _A1, "int64", _A1,  # gains, cam, law (LAW_*), the extended law's params
-              _A1, _A1, _A1, _A1,  # force params, controller state, safety params, state
-              _A1, _A1, "float64",  # guard: last, limits, max_delta
-              _A1, _A1, "int64[:]")  # law out, row, cols
+# The step's arguments: the model terms J, M, C, dJ, g, x and the state q, dq (plain
+# arrays, as Pinocchio and the plant give them), then flat buffers of records: the tick
+# (TICK), the parameters (CONTROLLER_PARAMS), the state (STEP_STATE), the log row (LOG_ROW)
+_STEP_SIG = f"boolean({_A2}, {_A2}, {_A2}, {_A2}, {_A1}, {_A1}, {_A1}, {_A1}, {_A1}, {_A1}, " \
+    f"{_A1}, {_A1})"
 
 
 @njit(**_OPTS)
-def _references(J, q, dq, x, p, seen, F_e, p_d, cam, gains, fparams, fstate, sparams, zeta,
-                dx, F_d):
+def _references(J, x, dq, t, P, S):
     """The law's references for this tick: the vision weight w (and the place held while it
-    is below 1), zeta through eta = (p + p_d)/2, dx = J dq, the force-bound reflex's state,
-    the shaped force reference (returned) and F_d (Remark 2) into `F_d`."""
+    is below 1), zeta through eta = (p + p_d)/2 and dx = J dq (into `t.law`), the
+    force-bound reflex's state, the shaped force reference (returned) and F_d (Remark 2,
+    into `t.refs`)."""
     n = NQ
-    w = fstate[S_W]  # the vision weight, and the place to hold while it is below 1
-    w = min(1.0, w + sparams[P_FADE_IN]) if seen else max(0.0, w - sparams[P_FADE_OUT])
-    fstate[S_W] = w
+    c, sp, m = S.controller, P.safety, t.meas
+    w = c.w  # the vision weight, and the place to hold while it is below 1
+    w = min(1.0, w + sp.fade_in) if m.seen > 0.0 else max(0.0, w - sp.fade_out)
+    c.w = w
     if w >= 1.0:
-        fstate[S_HOLD], fstate[S_HOLD + 1], fstate[S_HOLD + 2] = x[0], x[1], x[2]
+        c.hold[0], c.hold[1], c.hold[2] = x[0], x[1], x[2]
+    p, p_d = m.p, t.refs.p_d
     e0, e1 = 0.5 * (p[0] + p_d[0]), 0.5 * (p[1] + p_d[1])
-    line_of_sight(cam, e0, e1, zeta)
+    zeta, dx = t.law.zeta, t.law.dx
+    line_of_sight(P.camera, e0, e1, zeta)
     for r in range(3):
         dx[r] = 0.0
         for k in range(n):
             dx[r] += J[r, k] * dq[k]
-    f_d = fparams[F_FD]
-    update_reflex(sparams, fstate, F_e, f_d)
-    f_ref = force_reference(fparams, fstate, F_e, zeta, dx, gains)
-    desired_force(F_e, zeta, f_ref, fparams[F_DIR:F_DIR + 3], fparams[F_BLEND], F_d)
+    f = P.force
+    update_reflex(sp, c, m.F_e, f.f_d)
+    f_ref = force_reference(f, c, m.F_e, zeta, dx, P.gains)
+    desired_force(m.F_e, zeta, f_ref, f.direction, f.blend, t.refs.F_d)
     return f_ref
 
 
 @njit(**_OPTS)
-def _safety_and_log(J, M, g, q, dq, x, F_e, tau_e, p_d, zeta, dx, F_d, f_ref, F_net, tau_cmd,
-                    tau_law, V, fparams, fstate, sparams, zstate, last, limits, max_delta, row,
-                    cols):
-    """After the law: the place held while the marker is lost, the reflexes, the safe stop,
-    the torque guard, the limits' counters, and the tick's log row. `tau_cmd` is the law's
-    torque, changed in place; `tau_law` is logged as the law's. Returns whether the guard
-    refused a non-finite command."""
+def _hold_place(J, x, t, P, S, F_net, tau_cmd):
+    """While the marker is lost (w < 1): hold the tip's place across the image plane,
+    F_hold = -(1 - w) K_hold (I - zeta zeta^T)(x - x_hold), added to F_net and tau_cmd."""
+    c = S.controller
+    w = c.w
+    if w >= 1.0:
+        return
+    zeta, hold = t.law.zeta, c.hold
+    k_h = (1.0 - w) * P.safety.k_hold
+    d0, d1, d2 = x[0] - hold[0], x[1] - hold[1], x[2] - hold[2]
+    zd = zeta[0] * d0 + zeta[1] * d1 + zeta[2] * d2
+    h0, h1, h2 = (-k_h * (d0 - zd * zeta[0]), -k_h * (d1 - zd * zeta[1]),
+                  -k_h * (d2 - zd * zeta[2]))
+    F_net[0], F_net[1], F_net[2] = F_net[0] + h0, F_net[1] + h1, F_net[2] + h2
+    for k in range(NQ):
+        tau_cmd[k] += J[0, k] * h0 + J[1, k] * h1 + J[2, k] * h2
+
+
+@njit(**_OPTS)
+def _safety(J, M, g, q, dq, t, P, S, F_net, tau_cmd, tau):
+    """The reflexes, the safe stop, the torque guard (`tau`: the torque to send) and the
+    limits' counters; returns the bitmask of the limits that acted."""
     n = NQ
-    w = fstate[S_W]
-    if w < 1.0:  # hold the tip's place across the image plane
-        k_h = (1.0 - w) * sparams[P_KHOLD]
-        d0, d1, d2 = x[0] - fstate[S_HOLD], x[1] - fstate[S_HOLD + 1], x[2] - fstate[S_HOLD + 2]
-        zd = zeta[0] * d0 + zeta[1] * d1 + zeta[2] * d2
-        h0, h1, h2 = (-k_h * (d0 - zd * zeta[0]), -k_h * (d1 - zd * zeta[1]),
-                      -k_h * (d2 - zd * zeta[2]))
-        F_net[0], F_net[1], F_net[2] = F_net[0] + h0, F_net[1] + h1, F_net[2] + h2
-        for k in range(n):
-            tau_cmd[k] += J[0, k] * h0 + J[1, k] * h1 + J[2, k] * h2
-    f_d = fparams[F_FD]
-    active = reflexes(sparams, fstate, J, q, dq, dx, F_e, F_net, tau_cmd, f_d)
-    stopped = safe_stop(sparams, zstate, q, dq, g)
-    if stopped:
-        stop_torque(sparams, M, dq, g, tau_cmd)
+    sp, z = P.safety, S.safety
+    active = reflexes(sp, S.controller, J, q, dq, t.law.dx, t.meas.F_e, F_net, tau_cmd,
+                      P.force.f_d)
+    if safe_stop(sp, z, q, dq):
+        stop_torque(sp, M, dq, g, tau_cmd)
+    limits = P.limits
     for k in range(n):
         if not abs(tau_cmd[k]) <= limits[k]:
             active |= 1 << LIMIT_TORQUE
             break
-    tau = np.empty(n)
-    refused = guard(tau_cmd, last, limits, max_delta, tau)
-    if refused:
+    if guard(tau_cmd, S.last, limits, P.max_delta, tau):
         active |= 1 << LIMIT_REFUSED
-    count_limits(sparams, zstate, active)
+    count_limits(sp, z, active)
+    return active
 
-    for k in range(n):
-        row[cols[R_Q] + k] = q[k]
-        row[cols[R_DQ] + k] = dq[k]
-        row[cols[R_TAU_E] + k] = tau_e[k]
-        row[cols[R_TAU_CMD] + k] = tau_law[k]
-        row[cols[R_TAU] + k] = tau[k]
+
+@njit(**_OPTS)
+def _log(J, q, dq, t, S, tau, active, row):
+    """The tick's fields of the log row (a LOG_ROW record)."""
+    r, m, o = row.view(LOG_ROW)[0], t.meas, t.law
+    F_e, tau_e = m.F_e, m.tau_e
+    for k in range(NQ):
+        r.q[k] = q[k]
+        r.dq[k] = dq[k]
+        r.tau_e[k] = tau_e[k]
+        r.tau_cmd[k] = o.tau[k]
+        r.tau[k] = tau[k]
         # tau_h = tau_e + J^T F_e, the interaction torque
-        row[cols[R_TAU_H] + k] = tau_e[k] + J[0, k] * F_e[0] + J[1, k] * F_e[1] \
-            + J[2, k] * F_e[2]
-    for r in range(3):
-        row[cols[R_F_E] + r] = F_e[r]
-        row[cols[R_F_D] + r] = F_d[r]
-        row[cols[R_ZETA] + r] = zeta[r]
-    row[cols[R_P_D]], row[cols[R_P_D] + 1] = p_d[0], p_d[1]
-    row[cols[R_V]] = V
-    row[cols[R_F_D_REF]] = f_ref
-    row[cols[R_W]] = w
-    row[cols[R_SAFETY]] = float(active | (STOPPED_BIT if zstate[Z_STOP] > 0.0 else 0))
-    return refused
+        r.tau_h[k] = tau_e[k] + J[0, k] * F_e[0] + J[1, k] * F_e[1] + J[2, k] * F_e[2]
+    for i in range(3):
+        r.F_e[i] = F_e[i]
+        r.F_d[i] = t.refs.F_d[i]
+        r.zeta[i] = o.zeta[i]
+    r.p_d[0], r.p_d[1] = t.refs.p_d[0], t.refs.p_d[1]
+    r.V = o.V
+    r.f_d_ref = S.controller.f_ref
+    r.w = S.controller.w
+    r.safety = float(active | (STOPPED_BIT if S.safety.stop > 0.0 else 0))
 
 
-@njit(f"boolean({', '.join(_STEP_ARGS)})", **_OPTS)
-def controller_step(J, M, C, dJ, g, x, Jw, axis, q, dq, p, seen, F_e, tau_e, p_d, dp_d, q_d,
-                    gains, cam, law_id, xparams, fparams, fstate, sparams, zstate, last,
-                    limits, max_delta, out, row, cols):
-    """One tick's control with a built-in law (see the module's docstring). `seen`: the
-    latest camera frame shows the marker; `dp_d` [px/s] the target's image velocity, `Jw`
-    and `axis` the tool's angular Jacobian and axis (the extended law's; read only for
-    it). Writes the law's terms into `out`, the tick's record into `row` at `cols` (order
-    R_*); returns whether the guard refused a non-finite command."""
+@njit(**_OPTS)
+def _after_law(J, M, g, x, q, dq, t, P, S, row):
+    """After the law (its torque and F_net in `t.law`, which stay as it gave them): the
+    place held while the marker is lost, the safety layer and the guard, and the tick's log
+    row. Returns whether the guard refused a non-finite command."""
+    F_net, tau_cmd, tau = t.law.F_net.copy(), t.law.tau.copy(), np.empty(NQ)
+    _hold_place(J, x, t, P, S, F_net, tau_cmd)
+    active = _safety(J, M, g, q, dq, t, P, S, F_net, tau_cmd, tau)
+    _log(J, q, dq, t, S, tau, active, row)
+    return (active >> LIMIT_REFUSED) & 1 == 1
+
+
+@njit(**_OPTS)
+def _extended_terms(J, M, x, dq, t, P, S, f_ref):
+    """The extended law's terms on top of HVFC (extended.py): the feed-forward force,
+    faded with the vision weight, the touch-down damping (not faded: the force loop runs on
+    unseen), into F_c, F_net and tau; then the tool's axis held in the nullspace."""
     n = NQ
-    zeta, dx, F_d = np.empty(3), np.empty(3), np.empty(3)
-    f_ref = _references(J, q, dq, x, p, seen, F_e, p_d, cam, gains, fparams, fstate, sparams,
-                        zeta, dx, F_d)
-    w, f_d = fstate[S_W], fparams[F_FD]
-    gains_w = gains.copy()
-    k_s = w
-    if law_id == LAW_EXTENDED:  # press, then slide; the force loop at grazing views
-        k_s *= touch_down_scale(xparams, fstate[S_CONTACT], f_ref, f_d,
-                                fstate[S_PRESS:S_PRESS + 1])
-        gains_w[G_KF] *= grazing_scale(xparams, fstate[S_CONTACT], F_e, zeta)
+    c, xp, o = S.controller, P.extended, t.law
+    dF = np.empty(3)
+    extended_force(xp, x, t.refs.p_d, t.refs.dp_d, o.zeta, P.gains, P.camera, c.ff, dF)
     for r in range(3):
-        gains_w[G_KS + r] *= k_s
-    law(J, M, C, dJ, g, x, q, dq, p, F_e, tau_e, p_d, F_d, q_d, gains_w, cam,
-        law_id != LAW_PVFC, zeta, out)
-    if law_id == LAW_EXTENDED:  # HVFC plus its terms (extended.py), faded with the vision
-        dF = np.empty(3)
-        extended_force(xparams, x, p_d, dp_d, zeta, gains, cam, fstate[S_FF:S_FF + 3], dF)
-        for r in range(3):
-            dF[r] *= w
-        # the touch-down damping (extended.py), not faded: the force loop runs on unseen
-        touch_down_damping(xparams, fstate[S_CONTACT], f_ref, f_d, zeta, dx, dF)
-        for r in range(3):
-            out[O_FC + r] += dF[r]
-            out[O_FNET + r] += dF[r]
-        for k in range(n):
-            out[O_TAU + k] += J[0, k] * dF[0] + J[1, k] * dF[1] + J[2, k] * dF[2]
-        axis_hold_torque(xparams, M, J, Jw, axis, dq, out, out[O_TAU:O_TAU + n])
-    return _safety_and_log(J, M, g, q, dq, x, F_e, tau_e, p_d, zeta, dx, F_d, f_ref,
-                           out[O_FNET:O_FNET + 3].copy(), out[O_TAU:O_TAU + n].copy(),
-                           out[O_TAU:O_TAU + n], out[O_V], fparams, fstate, sparams, zstate,
-                           last, limits, max_delta, row, cols)
+        dF[r] *= c.w
+    touch_down_damping(xp, c.contact, f_ref, P.force.f_d, o.zeta, o.dx, dF)
+    for r in range(3):
+        o.F_c[r] += dF[r]
+        o.F_net[r] += dF[r]
+    for k in range(n):
+        o.tau[k] += J[0, k] * dF[0] + J[1, k] * dF[1] + J[2, k] * dF[2]
+    axis_hold_torque(xp, M, J, t.tool.J_w, t.tool.axis, dq, o.Lambda, o.tau)
 
 
-@njit(f"void({_A2}, {_A1}, {_A1}, {_A1}, boolean, {_A1}, {_A1}, {_A1}, {_A1}, {_A1}, "
-      f"{_A1}, {_A1}, {_A1}, {_A1})", **_OPTS)
-def prepare_law(J, q, dq, p, seen, F_e, p_d, cam, gains, fparams, fstate, sparams, out,
-                inputs):
-    """Before a user's law: the references of the tick (vision weight, zeta, the force
-    reference and F_d) into its inputs record (control/api.py LAW_INPUTS: w, zeta, F_d,
-    f_ref); the state they use is the built-in laws' own."""
+@njit(_STEP_SIG, **_OPTS)
+def controller_step(J, M, C, dJ, g, x, q, dq, tick, params, state, row):
+    """One tick's control with a built-in law (see the module's docstring). `tick` holds
+    the tick's measurements and references (`meas.seen`: the latest camera frame shows the
+    marker; `refs.dp_d` [px/s] the target's image velocity; `tool` the tool's axis and
+    angular Jacobian, read only by the extended law); the law's terms go into its `law`,
+    the tick's record into `row`. Returns whether the guard refused a non-finite command."""
+    t, P, S = tick.view(TICK)[0], params.view(CONTROLLER_PARAMS)[0], \
+        state.view(STEP_STATE)[0]
+    c = S.controller
+    f_ref = _references(J, x, dq, t, P, S)
+    law_id = int(P.law)
+    t.k_s, t.k_f = c.w, 1.0
+    if law_id == LAW_EXTENDED:  # press, then slide; the force loop at grazing views
+        t.k_s *= touch_down_scale(P.extended, c, f_ref, P.force.f_d)
+        t.k_f = grazing_scale(P.extended, c.contact, t.meas.F_e, t.law.zeta)
+    run_law(J, M, C, dJ, g, x, q, dq, t, P.gains, P.camera, law_id != LAW_PVFC)
+    if law_id == LAW_EXTENDED:  # HVFC plus its terms (extended.py)
+        _extended_terms(J, M, x, dq, t, P, S, f_ref)
+    return _after_law(J, M, g, x, q, dq, t, P, S, row)
+
+
+@njit(f"void({_A2}, {_A1}, {_A1}, {_A1}, {_A1}, {_A1}, {_A1})", **_OPTS)
+def prepare_law(J, x, dq, tick, params, state, inputs):
+    """Before a user's law: the references of the tick (vision weight, zeta, dx, the force
+    reference and F_d, from the tick's measurements and references) into `tick` and into
+    its inputs record (control/api.py LAW_INPUTS: w, zeta, F_d, f_ref); the state they use
+    is the built-in laws' own."""
+    t, P, S = tick.view(TICK)[0], params.view(CONTROLLER_PARAMS)[0], \
+        state.view(STEP_STATE)[0]
     u = inputs.view(LAW_INPUTS)[0]
-    x = np.empty(3)
-    for r in range(3):  # the tip, from the model's kinematics the caller wrote
-        x[r] = u.x[r]
-    dx = out[O_DX:O_DX + 3]
-    u.f_ref = _references(J, q, dq, x, p, seen, F_e, p_d, cam, gains, fparams, fstate,
-                          sparams, u.zeta, dx, u.F_d)
-    u.w = fstate[S_W]
+    u.f_ref = _references(J, x, dq, t, P, S)
+    u.w = S.controller.w
+    for r in range(3):
+        u.zeta[r] = t.law.zeta[r]
+        u.F_d[r] = t.refs.F_d[r]
 
 
 @njit(**_OPTS)
@@ -274,24 +260,16 @@ def _designed_force(J, M, C, g, dq, tau, F_net):
 
 
 @njit(f"boolean({_A2}, {_A2}, {_A2}, {_A1}, {_A1}, {_A1}, {_A1}, {_A1}, {_A1}, {_A1}, "
-      f"boolean, {_A1}, {_A1}, {_A1}, {_A1}, {_A1}, {_A1}, float64, {_A1}, {_A1}, {_A1}, "
-      f"int64[:])", **_OPTS)
-def finish_law(J, M, C, g, q, dq, F_e, tau_e, tau_law, F_net, failed, fparams, fstate,
-               sparams, zstate, last, limits, max_delta, out, inputs, row, cols):
-    """After a user's law: its torque `tau_law` through the same safety layer, guard and log
-    as a built-in law's. `F_net` NaN: derived from the torque (`_designed_force`).
-    `failed`: the law raised, a safe stop (REASON_LAW_ERROR). Returns whether the guard
-    refused a non-finite command."""
-    n = NQ
-    u = inputs.view(LAW_INPUTS)[0]
-    if failed:
-        latch(zstate, float(REASON_LAW_ERROR))
-    F = F_net.copy()
-    if math.isnan(F[0]):
-        _designed_force(J, M, C, g, dq, tau_law, F)
-    for k in range(n):
-        out[O_TAU + k] = tau_law[k]
-    x, zeta, dx, F_d = u.x.copy(), u.zeta.copy(), out[O_DX:O_DX + 3].copy(), u.F_d.copy()
-    return _safety_and_log(J, M, g, q, dq, x, F_e, tau_e, u.p_d, zeta, dx, F_d, u.f_ref, F,
-                           tau_law.copy(), tau_law, np.nan, fparams, fstate, sparams, zstate,
-                           last, limits, max_delta, row, cols)
+      f"{_A1})", **_OPTS)
+def finish_law(J, M, C, g, x, q, dq, tick, params, state, row):
+    """After a user's law: its torque, written into `tick.law.tau` (and its F_net into
+    `tick.law.F_net`, NaN: derived from the torque by `_designed_force`), through the same
+    safety layer, guard and log as a built-in law's. Returns whether the guard refused a
+    non-finite command."""
+    t, P, S = tick.view(TICK)[0], params.view(CONTROLLER_PARAMS)[0], \
+        state.view(STEP_STATE)[0]
+    o = t.law
+    if math.isnan(o.F_net[0]):
+        _designed_force(J, M, C, g, dq, o.tau, o.F_net)
+    o.V = np.nan
+    return _after_law(J, M, g, x, q, dq, t, P, S, row)

@@ -17,6 +17,9 @@ import numpy as np
 
 # MuJoCo cameras look along their local -z with +y up; vision frames look along +z, +y down.
 MUJOCO_TO_VISION = np.diag([1.0, -1.0, -1.0])
+# The camera as the compiled law reads it, `PinholeCamera.packed` (control/records.py CAMERA)
+PACKED_RECORD = np.dtype([("R", np.float64, (3, 3)), ("t", np.float64, 3),
+                          ("R_inv", np.float64, (3, 3))])
 
 
 def intrinsics(fovy_deg: float, width: int, height: int) -> np.ndarray:
@@ -53,7 +56,7 @@ class PinholeCamera:
     R_rows: list = field(init=False, repr=False)
     R_inv_rows: list = field(init=False, repr=False)
     t_list: list = field(init=False, repr=False)
-    # R, t and R^-1 in one array, for the compiled law (layout kernels.C_*)
+    # R, t and R^-1 in one flat float64 array, for the compiled law (a PACKED_RECORD)
     packed: np.ndarray = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
@@ -64,7 +67,9 @@ class PinholeCamera:
         object.__setattr__(self, "R_rows", self.R.tolist())
         object.__setattr__(self, "R_inv_rows", self.R_inv.tolist())
         object.__setattr__(self, "t_list", self.t.tolist())
-        packed = np.concatenate([self.R.ravel(), self.t, self.R_inv.ravel()])
+        packed = np.empty(PACKED_RECORD.itemsize // 8)
+        record = packed.view(PACKED_RECORD)[0]
+        record["R"], record["t"], record["R_inv"] = self.R, self.t, self.R_inv
         object.__setattr__(self, "packed", packed)
 
     @classmethod

@@ -1,38 +1,20 @@
 """The run's log: one row of floats per 1 kHz tick, in one preallocated buffer.
 
-Columns (`LOG_FIELDS`, name -> width): the state and measurements the controller used
-(`F_e`, `tau_e` are what it read, after the sensor models; `F_e_true`, `tau_e_true` the
-simulator's exact values), its references and outputs (`tau_cmd` the law's torque, eq. 8,
-with K_s scaled by the vision weight `w`; `tau` the torque sent, after the hold force, the
-safety layer and the guard), `safety` (a bitmask of the limits that acted, bit k =
-`control.layout.LIMIT_*`, and bit `N_LIMITS` set while a safe stop is latched), the
-simulator's truth of the marker's `contact` with the surface and of any other part of the
-robot touching the world (`link_contact`), and the surface's displacement
-`surface_offset`.
+A row is a `control.records.LOG_ROW` record (its fields and their meaning are defined
+there, once): the compiled step writes the controller's fields by name, the loop the
+others. `LOG_FIELDS` (name -> width) and `LOG_COLUMNS` (name -> its columns) derive from it.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-LOG_FIELDS = {  # name -> width per step
-    "t": 1, "q": 7, "dq": 7, "p_meas": 2, "p_true": 2, "p_d": 2, "F_e": 3, "F_d": 3,
-    "tau_e": 7, "tau_cmd": 7, "tau": 7, "zeta": 3, "V": 1, "f_d_ref": 1, "tau_h": 7,
-    "contact": 1, "w": 1, "safety": 1, "F_e_true": 3, "tau_e_true": 7, "surface_offset": 3,
-    "link_contact": 1,
-}
+from ..control.records import LOG_ROW, size, span
 
-
-def _columns() -> dict[str, slice]:
-    cols, c = {}, 0
-    for k, w in LOG_FIELDS.items():
-        cols[k] = slice(c, c + w)
-        c += w
-    return cols
-
-
-LOG_COLUMNS = _columns()  # name -> its columns in a log row
-ROW_WIDTH = sum(LOG_FIELDS.values())
+LOG_FIELDS = {name: int(np.prod(LOG_ROW.fields[name][0].shape, dtype=int))
+              for name in LOG_ROW.names}  # name -> width per step
+LOG_COLUMNS = {name: span(LOG_ROW, name)[0] for name in LOG_ROW.names}  # its columns
+ROW_WIDTH = size(LOG_ROW)
 
 
 def csv_header() -> list[str]:
