@@ -57,6 +57,7 @@ class Controller:
         self._views()
         self._stops_before = 0
         self.law_error: str | None = None  # the last exception a user's law raised
+        self.robot_error: str | None = None  # a real robot's error that stopped it
         self._user_law: Law | None = None
         self.gains = scenario.gains
         self.law_name = law or scenario.law
@@ -151,6 +152,8 @@ class Controller:
 
     @property
     def safety_reason(self) -> str:
+        if self.robot_error is not None:
+            return f"robot stopped: {self.robot_error}"
         reason = lay.REASONS[int(self._reason)]
         if self._reason == lay.REASON_LAW_ERROR and self.law_error:
             return f"{reason}: {self.law_error}"
@@ -173,6 +176,16 @@ class Controller:
         stop_unstable(self._state.fields.safety)
         return True
 
+    def stop_robot(self, error: str) -> bool:
+        """Latch the safe stop "robot stopped: `error`" (a real robot's own error or lost
+        connection, a stalled loop: sim/real_rig.py), once; whether it was latched now."""
+        if self.robot_error is not None:
+            return False
+        self.robot_error = error
+        if not self._stop:  # (a stop latched before keeps its count)
+            self._stop[()], self._stops[()] = 1.0, self._stops + 1.0
+        return True
+
     # -- the run -------------------------------------------------------------------------
     def reset(self, start: DynamicsTerms, axis0: np.ndarray) -> None:
         """Back to the start: the state at rest at the start posture `start`, the tool's
@@ -187,7 +200,7 @@ class Controller:
         state.fields.last = guard.last
         guard.last = state.at("last")  # the guard's last torque is the step's state
         self.guard = guard
-        self.law_error = None
+        self.law_error = self.robot_error = None
         if self._user_law is not None:
             self._user_law.reset()
 
