@@ -165,7 +165,7 @@ def test_base_is_relative_to_the_spec_or_a_shipped_name(tmp_path):
     assert spec.base == tmp_path / "sub" / "mine.toml" and len(spec.cases) == 1
     assert spec.cases[0].doc == {"duration": 3.0} and spec.laws == ("pvfc",)
     assert set(shipped_sweeps()) == {"slopes", "gains", "friction", "grazing", "case1_map",
-                                     "case1_map_shipped"}
+                                     "case1_map_shipped", "case1_map_extended"}
 
 
 def test_the_shipped_sweeps_load_by_name_and_cover_what_they_say():

@@ -20,7 +20,9 @@ The claim, as measured here (`claim`):
   driver's 100 Hz low-pass (the signal of the paper's Fig. 4(b)), (a) from the first contact
   on, touch-down included, and (b) over the wiping: from `wiping_start`, the later of
   metrics.start and WIPING_AFTER_CONTACT_S after the first contact (the touch-down's
-  transient is over by then on every camera of the map).
+  transient is over by then on every camera of the map); and both laws in contact on at
+  least CONTACT_KEPT of the ticks after the first contact (out of contact the force
+  reference falls back, so the error would not measure the force control).
 
 A reading the controller does not know yet (`reading_available`) is not run: its cases are
 listed as "not yet available".
@@ -39,7 +41,7 @@ import tomllib
 
 from ..rig.scene import ConfigError
 from . import signals, sweep
-from .figures import PAPER_FORCE_BOUND_N
+from .figures import PAPER_FORCE_BOUND_N, PAPER_MUCH_CLOSER
 from .sweep_figures import num, was_run
 from .sweep_spec import SWEEPS_DIR, SweepSpec, spec_from_raw, succeeded
 
@@ -47,9 +49,11 @@ MAP_SPECS = ("case1_map", "case1_map_shipped")  # assets/sweeps/: the cameras, t
 READING_KEY = "force.direction"
 READINGS = ("measured", "control")
 LAWS = ("hvfc", "pvfc", "extended")
-MUCH_CLOSER = 0.8  # "much closer": HVFC's RMS pixel error at most this times PVFC's
+MUCH_CLOSER = PAPER_MUCH_CLOSER  # "much closer": HVFC's RMS at most this times PVFC's
 WIPING_AFTER_CONTACT_S = 3.0  # [s] the touch-down's transient is over this long after it
-EXTENDED_GOALS = {"rms_px": 3.0, "force_N": 1.5, "contact": 0.995, "zeta_dot_n": 0.3}
+CONTACT_KEPT = 0.995  # the force half needs both laws in contact on this share of the ticks
+# after the first contact (a run that lifts off has ||F_d|| reset, its error no measure)
+EXTENDED_GOALS = {"rms_px": 3.0, "force_N": 1.5, "contact": CONTACT_KEPT, "zeta_dot_n": 0.3}
 
 
 def reading_available(reading: str) -> bool:
@@ -111,6 +115,36 @@ def map_metrics(log: dict, metrics_start: float) -> dict:
     return out
 
 
+BIAS_STRIDE = 20  # ticks between the samples of `damping_bias`
+
+
+def damping_bias(log: dict, robot, K_v, k_f: float, start: float) -> dict:
+    """The force error that the damping's push along the line of sight predicts over the
+    wiping (from `start` [s]): along zeta the law balances k_f zeta^T F~_e = -zeta^T K_v dx
+    (the vision and K_I terms have no component along zeta), and with F~_e along F_e that is
+    ||F_e|| - f_d = -zeta^T K_v dx / (k_f zeta^T F_e/||F_e||). Its correlation with the
+    measured ||F_e|| - ||F_d||, both largest magnitudes, and the smallest
+    zeta^T F_e/||F_e||, on every BIAS_STRIDE-th tick in contact."""
+    t = log["t"]
+    F = log["F_e_true"]
+    norm = np.linalg.norm(F, axis=1)
+    idx = np.flatnonzero((t >= start) & (log["contact"] > 0.5) & (norm > 1e-6))[::BIAS_STRIDE]
+    if len(idx) < 3:
+        return {}
+    K_v = np.broadcast_to(np.asarray(K_v, float), (3,))
+    pred, cos = np.empty(len(idx)), np.empty(len(idx))
+    for j, i in enumerate(idx):
+        dx = robot.terms(log["q"][i], log["dq"][i]).J @ log["dq"][i]
+        z = log["zeta"][i]
+        cos[j] = float(z @ F[i]) / norm[i]
+        pred[j] = -float(z @ (K_v * dx)) / (k_f * cos[j])
+    meas = norm[idx] - np.linalg.norm(log["F_d"][idx], axis=1)
+    return {"damping_bias_corr": float(np.corrcoef(pred, meas)[0, 1]),
+            "damping_bias_max_N": float(np.max(np.abs(pred))),
+            "damping_bias_measured_max_N": float(np.max(np.abs(meas))),
+            "zeta_dot_force_min_wiping": float(np.min(np.abs(cos)))}
+
+
 def run_map_case(case_spec: dict) -> dict:
     """One (case, law) of the map, headless: `sweep.run_case`'s row plus `map_metrics`
     (the run's log is read in the worker, never written)."""
@@ -136,6 +170,9 @@ def run_map_case(case_spec: dict) -> dict:
         metrics.pop("law")  # the row's own
         row.update(metrics)
         row.update(map_metrics(log, sc.metrics_start))
+        gains = loop.gains
+        row.update(damping_bias(log, loop.robot, gains.K_v, gains.k_f,
+                                row["wiping_start_s"]))
         row.update(success=succeeded(metrics), refused="", error="")
     except Exception as exc:  # noqa: BLE001  a run that raises is a result, not the end
         row.update(success=False, refused="", error=f"{type(exc).__name__}: {exc}")
@@ -158,14 +195,11 @@ class Camera:
     status: str  # "run", "refused" (the rig's reason in `reason`), "not yet available"
     reason: str = ""
     rows: dict = dataclasses.field(default_factory=dict)  # law -> results.csv row
+    distance_m: float = math.nan  # [m] from the camera to its look-at point
 
     @property
     def label(self) -> str:
         return f"{self.elevation_deg:.1f} deg ({self.spec})"
-
-
-def _camera_of(spec: SweepSpec, case) -> tuple[float, float, float]:
-    return tuple(float(x) for x in case.doc.get("camera", {}).get("position", ()))
 
 
 def collect(specs: list[SweepSpec], rows_by_spec: dict[str, list[dict]],
@@ -181,12 +215,15 @@ def collect(specs: list[SweepSpec], rows_by_spec: dict[str, list[dict]],
         rows = rows_by_spec.get(name, [])
         for case in spec.cases:
             reading = case.doc["force"]["direction"]
-            view = sight(scenario_from_dict(case.doc))
+            sc = scenario_from_dict(case.doc)
+            view = sight(sc)
             mine = {r["law"]: r for r in rows if r["case_id"] == case.case_id}
             status = "refused" if case.refused else "run"
-            cam = Camera(name, _camera_of(spec, case), view["camera_elevation_deg"],
-                         view["zeta_dot_n_min_scene"], view["zeta_dot_n_max_scene"],
-                         reading, status, case.refused or "", mine)
+            cfg = sc.scene.camera
+            cam = Camera(name, tuple(float(x) for x in cfg.position),
+                         view["camera_elevation_deg"], view["zeta_dot_n_min_scene"],
+                         view["zeta_dot_n_max_scene"], reading, status, case.refused or "",
+                         mine, float(np.linalg.norm(np.subtract(cfg.position, cfg.look_at))))
             cams.append(cam)
             if reading == READINGS[0]:
                 cams += [dataclasses.replace(cam, reading=m, status="not yet available",
@@ -204,12 +241,15 @@ def claim(cam: Camera) -> dict:
     first = max(num(h, "force_error_max_filtered_N"), num(p, "force_error_max_filtered_N"))
     wiping = max(num(h, "force_error_max_wiping_filtered_N"),
                  num(p, "force_error_max_wiping_filtered_N"))
+    kept = min(num(h, "contact_fraction_after_first_contact"),
+               num(p, "contact_fraction_after_first_contact")) >= CONTACT_KEPT
     closer = ratio <= MUCH_CLOSER
-    return {"rms_ratio": ratio, "closer": closer,
-            "force_first_N": first, "force_first_ok": first <= PAPER_FORCE_BOUND_N,
-            "force_wiping_N": wiping, "force_wiping_ok": wiping <= PAPER_FORCE_BOUND_N,
-            "holds_first": closer and first <= PAPER_FORCE_BOUND_N,
-            "holds_wiping": closer and wiping <= PAPER_FORCE_BOUND_N}
+    first_ok = kept and first <= PAPER_FORCE_BOUND_N
+    wiping_ok = kept and wiping <= PAPER_FORCE_BOUND_N
+    return {"rms_ratio": ratio, "closer": closer, "contact_kept": kept,
+            "force_first_N": first, "force_first_ok": first_ok,
+            "force_wiping_N": wiping, "force_wiping_ok": wiping_ok,
+            "holds_first": closer and first_ok, "holds_wiping": closer and wiping_ok}
 
 
 def extended_goals(cam: Camera) -> dict:

@@ -13,6 +13,7 @@ import numpy as np
 from matplotlib.figure import Figure
 
 from . import signals
+from .experiments import SETTLED_WINDOW_S
 
 DPI = 100
 LAW_COLOURS = {"hvfc": "tab:blue", "pvfc": "tab:red"}
@@ -21,6 +22,7 @@ PAPER_FORCE_BOUND_N = 1.5  # Case 1: max | ||F_e|| - ||F_d|| |
 PAPER_PIXEL_BOUND_PX = 5.0  # Case 2: u and v each within 5 px
 PAPER_FZ_BOUND_N = 2.0  # Case 2: F_z within 2 N
 PAPER_TAU_H_BOUND_NM = 8.0  # Case 2: ||tau_h|| < 8 Nm
+PAPER_MUCH_CLOSER = 0.8  # Case 1, "much closer": HVFC's RMS pixel error <= this x PVFC's
 
 
 def _save(fig: Figure, path: str | pathlib.Path) -> pathlib.Path:
@@ -36,12 +38,29 @@ def _paths_box(paths: list[np.ndarray], width: int, height: int, margin: float =
     return (max(lo[0], -0.5), min(hi[0], width - 0.5)), (max(lo[1], -0.5), min(hi[1], height - 0.5))
 
 
+LINK_TOUCH = "tab:purple"
+
+
+def _mark_link_contact(ax, log: dict) -> None:
+    """Shade the ticks where another part of the robot (the hand's edge, a link) touches
+    the world (`link_contact`), with its share of the run in the legend."""
+    touch = np.asarray(log["link_contact"]).ravel() > 0.5
+    if not touch.any():
+        return
+    t = np.asarray(log["t"])
+    ax.fill_between(t, 0, 1, where=touch, transform=ax.get_xaxis_transform(),
+                    color=LINK_TOUCH, alpha=0.25, lw=0, step="mid",
+                    label=f"a link touching the surface ({100 * np.mean(touch):.1f} % of "
+                          "the ticks shown)")
+
+
 def case1_figure(path, runs: dict, frame: np.ndarray, scenario, zoom_s: float = 0.25
                  ) -> pathlib.Path:
-    """Fig. 4 of the paper for both laws' runs (`experiments.LawRun` by law): (a) the pixel
-    paths and the desired ellipse over a camera frame, (b) ||F_e|| raw and through the F/T
-    driver's low-pass with ||F_d|| and the paper's bound, per law, (c) the pixel error,
-    (d) a `zoom_s` s close-up of (b) for HVFC."""
+    """Fig. 4 of the paper for both laws' runs (`experiments.LawRun` by law), its panels in
+    reading order: (a) the pixel paths and the desired ellipse over a camera frame, (b) and
+    (c) ||F_e|| raw and through the F/T driver's low-pass with ||F_d|| and the paper's bound,
+    HVFC then PVFC, with the ticks where another part of the robot touches the world (the
+    log's `link_contact`) marked, (d) a `zoom_s` s close-up of (b), (e) the pixel error."""
     fig = Figure(figsize=(16, 9.5), layout="constrained")
     gs = fig.add_gridspec(3, 2, width_ratios=[1.05, 1.0])
     mu, f_d = scenario.scene.surface.friction, scenario.force.f_d
@@ -84,6 +103,7 @@ def case1_figure(path, runs: dict, frame: np.ndarray, scenario, zoom_s: float = 
     hz = signals.FT_LOWPASS_HZ
     for row, (law, r) in enumerate(runs.items()):
         ax = fig.add_subplot(gs[row, 1])
+        panel = "bc"[row]
         lt = r.log["t"]
         raw = np.linalg.norm(r.log["F_e"], axis=1)
         filt = np.linalg.norm(signals.lowpass(r.log["F_e"], hz, float(lt[1] - lt[0])), axis=1)
@@ -97,8 +117,9 @@ def case1_figure(path, runs: dict, frame: np.ndarray, scenario, zoom_s: float = 
         ax.plot(lt, filt, color=LAW_COLOURS[law], lw=1.0,
                 label=f"||F_e|| through the {hz:g} Hz low-pass")
         ax.plot(lt, fd, "k--", lw=1.0, label="||F_d|| (f_d, shaped at touch-down)")
+        _mark_link_contact(ax, r.log)
         m = r.metrics
-        ax.set_title(f"(b) {LAW_LABELS[law]}: ||F_e||; max error from first contact on: "
+        ax.set_title(f"({panel}) {LAW_LABELS[law]}: ||F_e||; max error from first contact on: "
                      f"{m['force_error_max_N']:.2f} N raw, "
                      f"{m['force_error_max_filtered_N']:.2f} N low-passed")
         ax.set_xlabel("t [s]")
@@ -107,7 +128,7 @@ def case1_figure(path, runs: dict, frame: np.ndarray, scenario, zoom_s: float = 
         ax.set_xlim(lt[0], lt[-1])
         ax.legend(loc="lower right", fontsize=8, ncol=2, framealpha=0.85)
 
-    # (c) the pixel error
+    # (e) the pixel error
     ax = fig.add_subplot(gs[2, 1])
     for law, r in runs.items():
         e = np.linalg.norm(r.log["p_true"] - r.log["p_d"], axis=1)
@@ -115,13 +136,13 @@ def case1_figure(path, runs: dict, frame: np.ndarray, scenario, zoom_s: float = 
                 label=f"{LAW_LABELS[law]}: RMS {r.metrics['pixel_error_rms_px']:.1f} px "
                       f"from t = {metrics_start:g} s")
     ax.axvline(metrics_start, color="0.4", ls=":", lw=1.0, label="metrics start")
-    ax.set_title("(c) Pixel error ||p - p_d|| of the tool tip")
+    ax.set_title("(e) Pixel error ||p - p_d|| of the tool tip")
     ax.set_xlabel("t [s]")
     ax.set_ylabel("||p - p_d|| [px]")
     ax.set_xlim(t[0], t[-1])
     ax.legend(loc="lower right", fontsize=9)
 
-    # (d) a close-up of (b): single-tick losses of contact
+    # (d) a close-up of (b): single-tick losses of contact, the link touching
     ax = fig.add_subplot(gs[2, 0])
     z0 = min(max(metrics_start, t[0]), max(t[-1] - zoom_s, t[0]))
     w = (t >= z0) & (t <= z0 + zoom_s)
@@ -134,6 +155,7 @@ def case1_figure(path, runs: dict, frame: np.ndarray, scenario, zoom_s: float = 
     ax.plot(t[w], filt[w], color=LAW_COLOURS["hvfc"], lw=1.4,
             label=f"||F_e|| through the {hz:g} Hz low-pass")
     ax.axhline(f_d, color="k", ls="--", lw=1.0, label=f"f_d = {f_d:g} N")
+    _mark_link_contact(ax, {k: hv[k][w] for k in ("t", "link_contact")})
     m = runs["hvfc"].metrics
     ax.set_title(f"(d) HVFC, {zoom_s:g} s of (b): contact lost "
                  f"{m['contact_losses_hz']:.0f} times/s, "
@@ -145,10 +167,13 @@ def case1_figure(path, runs: dict, frame: np.ndarray, scenario, zoom_s: float = 
     return _save(fig, path)
 
 
-def case2_figure(path, log: dict, snapshots: list, scenario, window: tuple[float, float]
-                 ) -> pathlib.Path:
+def case2_figure(path, log: dict, snapshots: list, scenario, window: tuple[float, float],
+                 metrics: dict) -> pathlib.Path:
     """Fig. 5 of the paper: snapshots before, during and after the hand's drag, then q,
-    ||tau_h||, F_z, u and v, each with its desired value, and the hand's force."""
+    ||tau_h||, F_z, u and v, each with its desired value, and the hand's force. Every time
+    panel marks when the regulation settled, the window of its settled values and the
+    hand's; the paper's bounds are drawn about the settled values (`metrics`:
+    `experiments.case2_metrics`)."""
     fig = Figure(figsize=(16, 11), layout="constrained")
     n = max(1, len(snapshots))
     gs = fig.add_gridspec(3, 12, height_ratios=[1.05, 1, 1])
@@ -169,9 +194,17 @@ def case2_figure(path, log: dict, snapshots: list, scenario, window: tuple[float
         ax.set_yticks([])
         ax.set_title(f"(a) {label}, t = {ts:.2f} s", fontsize=10)
 
+    settled = metrics.get("settled_at_s")
+    rest_s = window[0] - SETTLED_WINDOW_S
+
     def shade(ax):
         ax.axvspan(window[0], window[1], color="tab:orange", alpha=0.12, lw=0,
                    label="hand acting")
+        ax.axvspan(rest_s, window[0], color="tab:cyan", alpha=0.25, lw=0,
+                   label="settled values (their mean)")
+        if settled is not None:
+            ax.axvline(settled, color="tab:cyan", ls=":", lw=1.2,
+                       label=f"settled from {settled:.2f} s")
         ax.set_xlim(t[0], t[-1])
         ax.set_xlabel("t [s]")
 
@@ -182,9 +215,13 @@ def case2_figure(path, log: dict, snapshots: list, scenario, window: tuple[float
         line, = ax.plot(t, q[:, j], lw=1.1, label=f"q{j + 1}")
         ax.axhline(q_d[j], color=line.get_color(), ls="--", lw=0.7)
     shade(ax)
+    lo, hi = float(np.min(q)), float(np.max(q))
+    ax.set_ylim(lo - 0.05 * (hi - lo), hi + 0.45 * (hi - lo))  # room for the legend
     ax.set_ylabel("q [deg]")
     ax.set_title("(b) Joint positions q (dashed: q_d, the nullspace rest posture)")
-    ax.legend(loc="upper right", fontsize=7, ncol=4)
+    handles, labels = ax.get_legend_handles_labels()
+    ax.legend(handles[:q.shape[1]], labels[:q.shape[1]], loc="upper center", fontsize=7,
+              ncol=q.shape[1], columnspacing=0.8, handlelength=1.2)
 
     ax = fig.add_subplot(cells[1])
     th = np.linalg.norm(log["tau_h"], axis=1)
@@ -198,22 +235,26 @@ def case2_figure(path, log: dict, snapshots: list, scenario, window: tuple[float
 
     ax = fig.add_subplot(cells[2])
     fz = -log["F_e"][:, 2]
-    ax.fill_between(t, f_zd - PAPER_FZ_BOUND_N, f_zd + PAPER_FZ_BOUND_N, color="tab:green",
-                    alpha=0.15, lw=0, label=f"paper's bound F_zd +/- {PAPER_FZ_BOUND_N:g} N")
+    fz_s = metrics["settled_F_z_N"]
+    ax.fill_between(t, fz_s - PAPER_FZ_BOUND_N, fz_s + PAPER_FZ_BOUND_N, color="tab:green",
+                    alpha=0.15, lw=0,
+                    label=f"paper's bound: settled F_z +/- {PAPER_FZ_BOUND_N:g} N")
     ax.plot(t, fz, color="tab:brown", lw=1.1, label="F_z = -F_e . z (the push on the surface)")
     ax.axhline(f_zd, color="k", ls="--", lw=1.0, label=f"F_zd = {f_zd:g} N")
     shade(ax)
     ax.set_ylabel("F_z [N]")
     ax.set_ylim(0, max(12.0, 1.1 * float(np.max(fz))))
-    ax.set_title("(d) Contact force along z")
-    ax.legend(loc="lower right", fontsize=8)
+    ax.set_title(f"(d) Contact force along z: during the hand within "
+                 f"{metrics['F_z_deviation_max_N']:.3f} N of its settled value")
+    ax.legend(loc="lower right", fontsize=7, ncol=2)
 
     for k, (cell, axis) in enumerate(zip(cells[3:5], ("u", "v"), strict=True)):
         ax = fig.add_subplot(cell)
         d = log["p_d"][:, k]
-        ax.fill_between(t, d - PAPER_PIXEL_BOUND_PX, d + PAPER_PIXEL_BOUND_PX,
+        rest = metrics[f"settled_{axis}_px"]
+        ax.fill_between(t, rest - PAPER_PIXEL_BOUND_PX, rest + PAPER_PIXEL_BOUND_PX,
                         color="tab:green", alpha=0.15, lw=0,
-                        label=f"paper's bound {axis}_d +/- {PAPER_PIXEL_BOUND_PX:g} px")
+                        label=f"paper's bound: settled {axis} +/- {PAPER_PIXEL_BOUND_PX:g} px")
         ax.plot(t, log["p_true"][:, k], color="tab:blue", lw=1.1,
                 label=f"{axis} of the tool tip")
         ax.plot(t, d, "k--", lw=1.0, label=f"{axis}_d")
@@ -221,8 +262,9 @@ def case2_figure(path, log: dict, snapshots: list, scenario, window: tuple[float
         ax.set_ylabel(f"{axis} [px]")
         ax.set_ylim(float(np.median(d)) - 3 * PAPER_PIXEL_BOUND_PX,
                     float(np.median(d)) + 3 * PAPER_PIXEL_BOUND_PX)
-        ax.set_title(f"({'ef'[k]}) Pixel position {axis}")
-        ax.legend(loc="lower right", fontsize=8)
+        ax.set_title(f"({'ef'[k]}) Pixel position {axis}: during the hand within "
+                     f"{metrics[f'{axis}_deviation_max_px']:.3f} px of its settled value")
+        ax.legend(loc="lower right", fontsize=7, ncol=2)
 
     ax = fig.add_subplot(cells[5])
     f_h = np.array([hand.force_at(x) if hand.start <= x < hand.stop else (0.0, 0.0, 0.0)
@@ -241,16 +283,24 @@ SIDE_COLOURS = {"reference": "0.3", "rig": "tab:blue", "sensor": "tab:cyan", "la
                 "operating point": "tab:olive", "rig fix": "tab:green"}
 
 
+def _legend_beside(slot, ax) -> None:
+    """`ax`'s legend drawn in the empty axes `slot` beside it (the layout then keeps both
+    inside the figure)."""
+    slot.axis("off")
+    handles, labels = ax.get_legend_handles_labels()
+    slot.legend(handles, labels, loc="center left", fontsize=8, frameon=False)
+
+
 def contact_figure(path, study) -> pathlib.Path:
     """Why Case 1 loses contact (`contact.ContactStudy`): (a) the rig alone: how far a
     dragged tip lifts out of the surface against its speed, measured and predicted, beside
     the penetration that carries f_d; (b) how often that contact opens; (c) Case 1 with one
     change at a time: losses of contact per second, with the tool's speed over v_crit."""
-    fig = Figure(figsize=(16, 7), layout="constrained")
-    gs = fig.add_gridspec(2, 2, width_ratios=[1.0, 1.25])
+    fig = Figure(figsize=(16, 9), layout="constrained")
+    gs = fig.add_gridspec(2, 3, width_ratios=[1.0, 0.6, 1.0])
     sc = study.scene
-    fig.suptitle("Why Case 1 loses contact: MuJoCo's soft frictional contact lifts a sliding "
-                 f"tip by ~mu (b/k) v_t; mu = {sc['friction']:g}, K = "
+    fig.suptitle("Why Case 1 lost contact on the rig as it was: MuJoCo's soft frictional "
+                 f"contact lifts a sliding tip by ~mu (b/k) v_t; mu = {sc['friction']:g}, K = "
                  f"{sc['stiffness_N_m']:g} N/m, f_d = {sc['f_d_N']:g} N", fontsize=13)
     ref = next(v for v in study.variants if v["side"] == "reference")
     ax_lift, ax_loss = fig.add_subplot(gs[0, 0]), fig.add_subplot(gs[1, 0])
@@ -278,24 +328,27 @@ def contact_figure(path, study) -> pathlib.Path:
         ax.set_xlabel("sliding speed v_t [cm/s]")
     ax_lift.set_ylim(0, 3.0 * sc["still_penetration_um"] / 1000)
     ax_lift.set_ylabel("lift out of the surface [mm]")
-    ax_lift.set_title("(a) The rig alone: a Cartesian controller presses f_d and drags the tip")
-    ax_lift.legend(fontsize=7, loc="upper left", ncol=2)
+    ax_lift.set_title("(a) The rig alone: a Cartesian controller\npresses f_d and drags "
+                      "the tip: the lift", loc="left", fontsize=11)
+    _legend_beside(fig.add_subplot(gs[0, 1]), ax_lift)
     ax_loss.set_ylabel("contact losses [1/s]")
-    ax_loss.set_title("(b) The rig alone: how often the dragged contact opens")
-    ax_loss.legend(fontsize=8, loc="upper left")
+    ax_loss.set_title("(b) The rig alone: how often\nthe dragged contact opens", loc="left",
+                      fontsize=11)
+    _legend_beside(fig.add_subplot(gs[1, 1]), ax_loss)
 
-    ax = fig.add_subplot(gs[:, 1])
+    ax = fig.add_subplot(gs[:, 2])
     rows = study.variants[::-1]
     y = np.arange(len(rows))
+    top = max(max(r["contact_losses_per_s"] for r in rows), 1.0)
     ax.barh(y, [r["contact_losses_per_s"] for r in rows],
             color=[SIDE_COLOURS.get(r["side"], "0.5") for r in rows])
-    ax.set_yticks(y, [f"{r['label']} [{r['side']}]" for r in rows], fontsize=9)
+    ax.set_yticks(y, [f"{r['label']}\n[{r['side']}]" for r in rows], fontsize=8)
     for yi, r in zip(y, rows, strict=True):
         ratio = r["sliding_speed_median_m_s"] / r["critical_speed_m_s"]
-        ax.text(r["contact_losses_per_s"] + 0.5, yi,
-                f"v_t / v_crit = {ratio:.2f}, contact {100 * r['contact_fraction']:.1f} %",
-                va="center", fontsize=8)
-    ax.set_xlabel("contact losses per second while wiping (t >= metrics start) [1/s]")
-    ax.set_xlim(0, 1.6 * max(max(r["contact_losses_per_s"] for r in rows), 1.0))
-    ax.set_title("(c) Case 1, one change at a time (v_t: median sliding speed)")
+        ax.text(r["contact_losses_per_s"] + 0.01 * top, yi,
+                f"v_t/v_crit {ratio:.2f}, contact {100 * r['contact_fraction']:.1f} %",
+                va="center", fontsize=7.5)
+    ax.set_xlabel("contact losses per second while wiping\n(t >= metrics start) [1/s]")
+    ax.set_xlim(0, 1.75 * top)
+    ax.set_title("(c) Case 1, one change at a time\n(v_t: median sliding speed)")
     return _save(fig, path)

@@ -14,7 +14,7 @@ import json
 import math
 import pathlib
 
-import numpy as np
+from matplotlib import ticker
 from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 from matplotlib.patches import Patch
@@ -54,6 +54,25 @@ def _spans(xs: list[float], holds: list[bool]) -> list[tuple[float, float]]:
     return spans
 
 
+def _on_the_line(run) -> list:
+    """The cameras the lines join: those of the main spec at its most common distance
+    (the elevation sweep); the others (the issue's cameras, the shipped one) are drawn as
+    markers of their own."""
+    main = [c for c in run if c.spec == cm.MAP_SPECS[0]]
+    if not main:
+        return list(run)
+    dists = [round(c.distance_m, 3) for c in main]
+    common = max(set(dists), key=dists.count)
+    return [c for c in main if round(c.distance_m, 3) == common]
+
+
+def _plain_log(ax) -> None:
+    """A log axis labelled in plain numbers (2, 5, 10, 20 ... not 2 x 10^0)."""
+    ax.yaxis.set_major_formatter(ticker.FuncFormatter(lambda v, _p: f"{v:g}"))
+    ax.yaxis.set_minor_formatter(ticker.FuncFormatter(
+        lambda v, _p: f"{v:g}" if f"{v:.0e}"[0] in "25" else ""))
+
+
 def _column(fig, axes, cams, reading):
     run = [c for c in cams if c.status == "run"]
     refused = [c for c in cams if c.status == "refused"]
@@ -61,6 +80,7 @@ def _column(fig, axes, cams, reading):
     for ax, (key, ylabel) in zip(axes, PANELS, strict=True):
         ax.set_ylabel(ylabel, fontsize=9)
         ax.set_yscale("log")
+        _plain_log(ax)
         ax.grid(True, which="both", alpha=0.25)
         if waiting and not run:
             ax.text(0.5, 0.5, f'force.direction = "{reading}": not yet available\n'
@@ -77,17 +97,30 @@ def _column(fig, axes, cams, reading):
                                  *[(s, HOLDS_FIRST) for s in _spans(
                                      xs, [bool(k.get("holds_first")) for k in claims])]):
             ax.axvspan(lo, hi, color=colour, alpha=0.6, lw=0, zorder=0)
+        line = _on_the_line(run)
         for law, (colour, marker, name) in LAW_STYLE.items():
-            pts = [(c.zeta_dot_n_min, num(c.rows[law], key), c.spec == SHIPPED) for c in run
-                   if law in c.rows and was_run(c.rows[law])]
-            if not pts:
-                continue
-            x, y, shipped = (np.array(v) for v in zip(*pts, strict=True))
-            ax.plot(x, y, "-", marker=marker, ms=4, color=colour, lw=1.2, label=name)
-            ax.plot(x[shipped], y[shipped], marker="*", ms=13, ls="", color=colour,
-                    markeredgecolor="k", markeredgewidth=0.6)
+            for on, style in ((True, dict(ls="-", marker=marker, ms=4)),
+                              (False, dict(ls="", marker="D", ms=6, markeredgecolor="k",
+                                           markeredgewidth=0.6))):
+                pts = [(c, num(c.rows[law], key)) for c in run if (c in line) == on
+                       and law in c.rows and was_run(c.rows[law])]
+                for c, y in pts if not on else []:
+                    if c.spec == SHIPPED:
+                        ax.plot(c.zeta_dot_n_min, y, marker="*", ms=13, color=colour,
+                                markeredgecolor="k", markeredgewidth=0.6)
+                pts = [(c, y) for c, y in pts if on or c.spec != SHIPPED]
+                if pts:
+                    ax.plot([c.zeta_dot_n_min for c, _ in pts], [y for _, y in pts],
+                            color=colour, lw=1.2, **style)
+            ax.plot([], [], color=colour, marker=marker, label=name)
+            lost = [(c.zeta_dot_n_min, num(c.rows[law], key)) for c in run
+                    if law in c.rows and was_run(c.rows[law]) and key != "pixel_error_rms_px"
+                    and num(c.rows[law], "contact_fraction_after_first_contact")
+                    < cm.CONTACT_KEPT]
+            if lost:
+                ax.plot(*zip(*lost, strict=True), "x", ms=11, mew=2.0, color="k")
         if key == "pixel_error_rms_px":
-            pts = [(c.zeta_dot_n_min, cm.MUCH_CLOSER * num(c.rows["pvfc"], key)) for c in run
+            pts = [(c.zeta_dot_n_min, cm.MUCH_CLOSER * num(c.rows["pvfc"], key)) for c in line
                    if "pvfc" in c.rows and was_run(c.rows["pvfc"])]
             if pts:
                 x, y = zip(*pts, strict=True)
@@ -138,16 +171,23 @@ def map_figure(path, result) -> pathlib.Path:
                label=f"|ζ·n| = {cm.EXTENDED_GOALS['zeta_dot_n']:g}: the extended law's goals "
                      "apply above"),
         Line2D([], [], marker="*", ms=12, ls="", color="0.4", markeredgecolor="k",
-               label="the shipped Case 1 camera"),
+               label="the shipped Case 1 camera (its own look-at point)"),
+        Line2D([], [], marker="D", ms=6, ls="", color="0.4", markeredgecolor="k",
+               label="other cameras: 1.15 m away (the issue's two)"),
+        Line2D([], [], marker="x", ms=9, mew=2.0, ls="", color="k",
+               label="lost contact (< 99.5 % of the ticks after the first): no force measure"),
         Patch(color=HOLDS_FIRST, alpha=0.6, label="the claim holds (both halves), force from "
                                                   "the first contact"),
         Patch(color=HOLDS_WIPING, alpha=0.6, label="the claim holds, force over the wiping "
                                                    "only"),
     ]
     fig.legend(handles=handles, loc="outside lower center", ncols=4, fontsize=9)
+    durations = sorted({num(r, "steps") / 1000.0 for c in cams for r in c.rows.values()
+                        if was_run(r)})
     fig.suptitle("Case 1 over the camera's view: where HVFC's path is much closer to the "
-                 "ellipse than PVFC's while both keep the force within 1.5 N (mu = 0.3, "
-                 "project vision, 30 s runs)", fontsize=12)
+                 "ellipse than PVFC's while both keep the force within 1.5 N\n(mu = 0.3, "
+                 f"project vision, {'/'.join(f'{d:g}' for d in durations)} s runs; lines: "
+                 "cameras 1.0 m from the look-at point)", fontsize=12)
     path = pathlib.Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=100)
@@ -189,22 +229,28 @@ def map_table(cams, reading) -> str:
                                                 else "")
         span = f"{c.zeta_dot_n_min:.2f}-{c.zeta_dot_n_max:.2f}"
         if c.status != "run":
-            why = c.status + (f": {c.reason}" if c.reason else "")
+            why = c.status + (f": {c.reason.rsplit(': ', 1)[-1]}" if c.reason else "")
             lines.append(f"| {where} | {span} | {cell(why)} | | | | |")
             continue
         r = {law: c.rows.get(law, {}) for law in cm.LAWS}
         k, g = cm.claim(c), cm.extended_goals(c)
 
-        def trio(key, fmt=".2f", r=r):
-            return " / ".join(_f(num(r[law], key), fmt) for law in cm.LAWS)
+        def trio(key, fmt=".2f", r=r, mark=False):
+            return " / ".join(_f(num(r[law], key), fmt) + ("†" if mark and num(
+                r[law], "contact_fraction_after_first_contact") < cm.CONTACT_KEPT else "")
+                for law in cm.LAWS)
 
         lines.append(
             f"| {where} | {span} | {trio('pixel_error_rms_px', '.1f')} "
-            f"({_f(k.get('rms_ratio'))}) | {trio('force_error_max_filtered_N')} | "
-            f"{trio('force_error_max_wiping_filtered_N')} | {_yes(k.get('holds_first'))} / "
+            f"({_f(k.get('rms_ratio'))}) | {trio('force_error_max_filtered_N', mark=True)} | "
+            f"{trio('force_error_max_wiping_filtered_N', mark=True)} | "
+            f"{_yes(k.get('holds_first'))} / "
             f"{_yes(k.get('holds_wiping'))} | "
             + (("met" if g["met"] else "not met") + ("" if g["applies"] else " (n/a)")
                if g else "") + " |")
+    lines += ["", f"† lost contact: in contact on less than {100 * cm.CONTACT_KEPT:g} % of "
+              "the ticks after the first contact (the force reference then falls back, so its "
+              "error is no measure of the force control; the claim's force half fails)."]
     return "\n".join(lines)
 
 

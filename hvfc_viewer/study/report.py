@@ -12,10 +12,13 @@ import json
 import pathlib
 from dataclasses import asdict, dataclass
 
-from . import contact, experiments
+import numpy as np
+
+from . import contact, experiments, signals
 from .figures import (
     PAPER_FORCE_BOUND_N,
     PAPER_FZ_BOUND_N,
+    PAPER_MUCH_CLOSER,
     PAPER_PIXEL_BOUND_PX,
     PAPER_TAU_H_BOUND_NM,
     contact_figure,
@@ -35,35 +38,43 @@ class Bound:
 
 
 def bounds(case1: dict, case2: dict) -> list[Bound]:
-    """The paper's bounds (Case 1: force-norm error <= 1.5 N, HVFC closer to the path than
-    PVFC; Case 2: <= 5 px, <= 2 N, ||tau_h|| < 8 Nm) against `case1` ({law: metrics}) and
-    `case2` (metrics), each said met or not by the number."""
+    """The paper's bounds (Case 1: HVFC's path much closer to the ellipse than PVFC's, both
+    within 1.5 N, from the first contact and over the wiping; Case 2: <= 5 px, <= 2 N from
+    the settled values during the push, ||tau_h|| < 8 Nm) against `case1` ({law: metrics})
+    and `case2` (metrics), each said met or not by the number."""
     h, p = case1["hvfc"], case1["pvfc"]
     f_h, f_p = h["force_error_max_filtered_N"], p["force_error_max_filtered_N"]
+    w_h = h.get("force_error_max_filtered_from_metrics_start_N", float("nan"))
+    w_p = p.get("force_error_max_filtered_from_metrics_start_N", float("nan"))
+    ratio = h["pixel_error_rms_px"] / p["pixel_error_rms_px"]
     return [
-        Bound("1", f"force-norm error max | ||F_e|| - ||F_d|| | from the first contact on, "
-                   f"||F_e|| through a {FT_LOWPASS_HZ:g} Hz low-pass (raw 1 kHz in brackets; "
-                   "then the wiping alone, from metrics.start)",
+        Bound("1", f"force-norm error max | ||F_e|| - ||F_d|| | from the first contact on "
+                   f"(the touch-down included), ||F_e|| through a {FT_LOWPASS_HZ:g} Hz "
+                   "low-pass (raw 1 kHz in brackets)",
               f"<= {PAPER_FORCE_BOUND_N:g} N, both laws",
               f"HVFC {f_h:.2f} N ({h['force_error_max_N']:.2f} N), "
-              f"PVFC {f_p:.2f} N ({p['force_error_max_N']:.2f} N); wiping: HVFC "
-              f"{h.get('force_error_max_filtered_from_metrics_start_N', float('nan')):.2f} N "
-              f"({h.get('force_error_max_from_metrics_start_N', float('nan')):.2f} N), PVFC "
-              f"{p.get('force_error_max_filtered_from_metrics_start_N', float('nan')):.2f} N "
-              f"({p.get('force_error_max_from_metrics_start_N', float('nan')):.2f} N)",
+              f"PVFC {f_p:.2f} N ({p['force_error_max_N']:.2f} N)",
               max(f_h, f_p) <= PAPER_FORCE_BOUND_N),
-        Bound("1", "HVFC's path closer to the ellipse than PVFC's (RMS pixel error)",
-              "HVFC < PVFC", f"HVFC {h['pixel_error_rms_px']:.1f} px, "
-                             f"PVFC {p['pixel_error_rms_px']:.1f} px",
-              h["pixel_error_rms_px"] < p["pixel_error_rms_px"]),
-        Bound("2", "pixel deviation during the drag, u and v each",
+        Bound("1", "... over the wiping alone (from metrics.start, 5 s), low-passed (raw)",
+              f"<= {PAPER_FORCE_BOUND_N:g} N, both laws",
+              f"HVFC {w_h:.2f} N ({h.get('force_error_max_from_metrics_start_N', 0):.2f} N), "
+              f"PVFC {w_p:.2f} N ({p.get('force_error_max_from_metrics_start_N', 0):.2f} N)",
+              max(w_h, w_p) <= PAPER_FORCE_BOUND_N),
+        Bound("1", f"HVFC's path \"much closer\" to the ellipse than PVFC's: its RMS pixel "
+                   f"error at most {PAPER_MUCH_CLOSER:g} x PVFC's",
+              f"HVFC <= {PAPER_MUCH_CLOSER:g} x PVFC",
+              f"HVFC {h['pixel_error_rms_px']:.1f} px, PVFC {p['pixel_error_rms_px']:.1f} px "
+              f"(ratio {ratio:.3f}; {100 * (1 - ratio):.1f} % closer)",
+              ratio <= PAPER_MUCH_CLOSER),
+        Bound("2", "pixel deviation from the settled values during the push, u and v each",
               f"<= {PAPER_PIXEL_BOUND_PX:g} px",
-              f"u {case2['u_error_max_px']:.2f} px, v {case2['v_error_max_px']:.2f} px",
-              max(case2["u_error_max_px"], case2["v_error_max_px"]) <= PAPER_PIXEL_BOUND_PX),
-        Bound("2", "force deviation during the drag, |F_z - F_zd|",
-              f"<= {PAPER_FZ_BOUND_N:g} N", f"{case2['F_z_error_max_N']:.3f} N",
-              case2["F_z_error_max_N"] <= PAPER_FZ_BOUND_N),
-        Bound("2", "interaction torque ||tau_h|| during the drag (the scripted hand's size)",
+              f"u {case2['u_deviation_max_px']:.3f} px, v {case2['v_deviation_max_px']:.3f} px",
+              max(case2["u_deviation_max_px"], case2["v_deviation_max_px"])
+              <= PAPER_PIXEL_BOUND_PX),
+        Bound("2", "force deviation from the settled F_z during the push",
+              f"<= {PAPER_FZ_BOUND_N:g} N", f"{case2['F_z_deviation_max_N']:.3f} N",
+              case2["F_z_deviation_max_N"] <= PAPER_FZ_BOUND_N),
+        Bound("2", "interaction torque ||tau_h|| during the push (the scripted hand's size)",
               f"< {PAPER_TAU_H_BOUND_NM:g} Nm", f"{case2['tau_h_max_Nm']:.2f} Nm",
               case2["tau_h_max_Nm"] < PAPER_TAU_H_BOUND_NM),
     ]
@@ -98,10 +109,27 @@ CASE1_KEYS = ["pixel_error_rms_px", "pixel_error_max_px", "force_error_max_N",
               "force_error_max_filtered_from_metrics_start_N", "impact_force_max_N",
               "force_error_final_N", "contact_fraction", "contact_losses_hz",
               "first_contact_t", "tau_max_ratio", "diverged", "real_time_factor"]
-CASE2_KEYS = ["pixel_error_max_px", "u_error_max_px", "v_error_max_px", "force_error_max_N",
-              "F_z_error_max_N", "tau_h_max_Nm", "joint_displacement_max_deg",
-              "joint_displacement_final_deg", "contact_fraction", "pixel_error_final_px",
-              "diverged", "real_time_factor"]
+CASE2_KEYS = ["settled_at_s", "push_window_s", "u_deviation_max_px", "v_deviation_max_px",
+              "F_z_deviation_max_N", "settled_u_error_px", "settled_v_error_px",
+              "settled_F_z_error_N", "pixel_error_max_px", "u_error_max_px", "v_error_max_px",
+              "force_error_max_N", "F_z_error_max_N", "tau_h_max_Nm",
+              "joint_displacement_max_deg", "joint_displacement_final_deg", "contact_fraction",
+              "pixel_error_final_px", "diverged", "real_time_factor"]
+LINK_NEAR_S = 0.35  # [s] "around the largest error": this long either side of it
+
+
+def link_touch_at_max(log: dict, start: float) -> dict:
+    """Over the ticks from `start` [s]: the largest raw force-norm error, when, and the share
+    of the ticks within LINK_NEAR_S of it, and of all of them, where another part of the
+    robot touches the world (the log's `link_contact`)."""
+    t = log["t"]
+    sel = t >= start
+    e = signals.force_norm_error(log)
+    i = int(np.argmax(np.where(sel, e, -np.inf)))
+    near = sel & (np.abs(t - t[i]) <= LINK_NEAR_S)
+    touch = np.asarray(log["link_contact"]).ravel() > 0.5
+    return {"error_N": float(e[i]), "at_s": float(t[i]),
+            "near": float(np.mean(touch[near])), "all": float(np.mean(touch[sel]))}
 
 
 def _drag_table(drags: list[dict]) -> str:
@@ -153,23 +181,32 @@ class AllResult:
     before: experiments.Case1Result | None  # Case 1 on the rig before its fix
     bounds: list[Bound]
     report: pathlib.Path
+    case1_map: object = None  # case1_map.MapResult, or None when not run
 
 
 def run_all(out: str | pathlib.Path, vision: str = "render", duration: float | None = None,
             study: bool = True, study_duration: float = 15.0,
-            speeds=contact.DRAG_SPEEDS, variants=contact.VARIANTS) -> AllResult:
+            speeds=contact.DRAG_SPEEDS, variants=contact.VARIANTS, case1_map: bool = True,
+            map_paths=None) -> AllResult:
     """Both experiments (each shortened to `duration` if given), the contact study and the
-    Case 1 run on the rig before its fix (unless `study` is False), and OUT/report.md."""
+    Case 1 run on the rig before its fix (unless `study` is False), the Case 1 map (unless
+    `case1_map` is False; `map_paths`: its spec files, `case1_map.run_map`), and
+    OUT/report.md."""
+    from . import case1_map as cmap
     from .progress import StageBar
 
     out = pathlib.Path(out)
-    stages = StageBar(["Case 1", "Case 2",
+    stages = StageBar(["Case 1", "Case 2", *(["the Case 1 map"] if case1_map else []),
                        *(["the contact study", "Case 1 before its fix"] if study else []),
                        "the report"], "hvfc experiment all")
     stages.next()
     c1 = experiments.run_case1(out / "case1", duration, vision)
     stages.next()
     c2 = experiments.run_case2(out / "case2", duration, vision)
+    if case1_map:
+        stages.next()
+    the_map = (cmap.run_map(out / "case1_map", duration, paths=map_paths) if case1_map
+               else None)
     st = before = None
     if study:
         stages.next()
@@ -182,15 +219,36 @@ def run_all(out: str | pathlib.Path, vision: str = "render", duration: float | N
                                     damping_ratio=contact.RIG_BEFORE["surface.damping_ratio"])
     stages.next()
     rows = bounds(c1.metrics, c2.metrics)
-    report = write_report(out, c1, c2, st, before, rows, vision)
+    report = write_report(out, c1, c2, st, before, rows, vision, the_map)
     stages.close()
-    return AllResult(c1, c2, st, before, rows, report)
+    return AllResult(c1, c2, st, before, rows, report, the_map)
 
 
-def write_report(out: pathlib.Path, c1, c2, study, before, rows: list[Bound], vision: str
-                 ) -> pathlib.Path:
-    """OUT/report.md: the bounds table, both experiments' figures and metrics, and the cause
-    of Case 1's contact losses with its numbers."""
+def _num(v, fmt=".2f") -> str:
+    return "?" if v is None else format(v, fmt)
+
+
+def _link_touch_lines(c1) -> list[str]:
+    """Where Case 1's raw force error peaks over the wiping, and a link touching then."""
+    start = c1.scenario.metrics_start
+    parts = []
+    for law, r in c1.runs.items():
+        k = link_touch_at_max(r.log, start)
+        parts.append(f"{law.upper()}: {k['error_N']:.2f} N at {k['at_s']:.2f} s, a link "
+                     f"touching the surface on {100 * k['near']:.0f} % of the ticks within "
+                     f"{LINK_NEAR_S:g} s of it ({100 * k['all']:.1f} % of the wiping's)")
+    return ["The raw force error's largest burst over the wiping comes while another part "
+            "of the robot (the hand's edge, a link) touches the surface, which the wrist "
+            "sensor does not see and panels (b)-(d) shade: " + "; ".join(parts) + "."]
+
+
+def write_report(out: pathlib.Path, c1, c2, study, before, rows: list[Bound], vision: str,
+                 the_map=None) -> pathlib.Path:
+    """OUT/report.md: the bounds table, both experiments' figures and metrics, where the
+    Case 1 claim holds on the map (`the_map`: a case1_map.MapResult), and the cause of
+    Case 1's contact losses with its numbers."""
+    from .map_text import map_section
+
     rel = lambda p: pathlib.Path(p).relative_to(out).as_posix()  # noqa: E731
     h = c1.metrics["hvfc"]
     hand = c2.scenario.disturbances[0]
@@ -209,17 +267,31 @@ def write_report(out: pathlib.Path, c1, c2, study, before, rows: list[Bound], vi
         "## Case 1: the ellipse with friction (the paper's Fig. 4)", "",
         f"![Case 1]({rel(c1.figure)})", "",
         _metrics_table({"HVFC": c1.metrics["hvfc"], "PVFC": c1.metrics["pvfc"]}, CASE1_KEYS),
-        "",
+        "", *_link_touch_lines(c1), "",
         "## Case 2: a hand drags link 5 away and back (the paper's Fig. 5)", "",
         f"The shipped `case2_push` scenario with F_d = {c2.scenario.force.f_d:g} N along -z and "
         f"its push replaced by a scripted hand: a pull on panda_link{hand.link} of "
         f"{hand.force} N times sin(2 pi (t - {hand.start:g}) / {hand.stop - hand.start:g}) "
         f"from {hand.start:g} to {hand.stop:g} s (it rises, reverses and ends at zero, so "
         "the link goes away and comes back), sized so that its peak ||tau_h|| stays below the "
-        "paper's 8 Nm. Errors over the hand's window.", "",
+        "paper's 8 Nm.", "",
+        f"The hand starts after the regulation has settled: the pixel error below "
+        f"{experiments.SETTLED_PX:g} px and ||F_e|| within {experiments.SETTLED_N:g} N of f_d "
+        f"from {_num(c2.metrics.get('settled_at_s'))} s on"
+        + (f" (the hand was moved from {c2.metrics['push_moved_from_s']:g} s, before the "
+           "settling)" if c2.metrics.get("push_moved_from_s") is not None else "")
+        + ". What the push does is measured from the settled values, the means over the "
+        f"{experiments.SETTLED_WINDOW_S:g} s before it (u {c2.metrics['settled_u_error_px']:+.3f} "
+        f"px, v {c2.metrics['settled_v_error_px']:+.3f} px, F_z "
+        f"{c2.metrics['settled_F_z_error_N']:+.4f} N from the desired values), over the "
+        "hand's window; the figure marks the settling, the settled values' window and the "
+        "hand's. (Before, the hand came at 4 s, and the deviations of about 1 px it was "
+        "credited with were the start-up error still decaying.)", "",
         f"![Case 2]({rel(c2.figure)})", "",
         _metrics_table({"HVFC": c2.metrics}, CASE2_KEYS), "",
     ]
+    if the_map is not None:
+        text += map_section(the_map, rel)
     if study is not None:
         text += _study_section(out, c1, study, before, rel, h)
     path = out / "report.md"
@@ -230,12 +302,20 @@ def write_report(out: pathlib.Path, c1, c2, study, before, rows: list[Bound], vi
 def _study_section(out, c1, study, before, rel, h) -> list[str]:
     sc = study.scene
     agree, decided = speed_explains_losses(study.variants)
-    lines = [
-        "## Why Case 1 loses contact while it wipes", "",
-        f"With HVFC the contact opens for single ticks {h['contact_losses_hz']:.0f} times a "
-        f"second ({100 * (1 - h['contact_fraction']):.1f} % of the ticks from "
-        f"{c1.scenario.metrics_start:g} s on); each time the wrist reads ||F_e|| = 0, so the raw "
-        f"force error reaches f_d = {c1.scenario.force.f_d:g} N.", "",
+    lines = ["## Why Case 1 lost contact while it wiped", ""]
+    ref = next((v for v in study.variants if v["side"] == "reference"), None)
+    if ref is not None:
+        lines += [
+            f"On the rig as it was (the contact's dampratio 1), with HVFC the contact opened "
+            f"for single ticks {ref['contact_losses_per_s']:.0f} times a second "
+            f"({100 * (1 - ref['contact_fraction']):.1f} % of the ticks from "
+            f"{c1.scenario.metrics_start:g} s on); each time the wrist read ||F_e|| = 0, so the "
+            f"raw force error reached f_d = {c1.scenario.force.f_d:g} N. "
+            + (f"On the rig as shipped it opens {h['contact_losses_hz']:.1f} times a second "
+               f"({100 * (1 - h['contact_fraction']):.2f} % of those ticks)."
+               if h["contact_losses_hz"] > 0 else
+               "On the rig as shipped it does not open at all while it wipes."), ""]
+    lines += [
         "**It is the rig: MuJoCo's soft frictional contact, not the law.** While it slides, "
         "MuJoCo's contact lifts the tip out of the surface by about mu (b/k) v_t, where "
         "b/k = 2 timeconst dampratio^2 comes from the contact's solref (MuJoCo drops "
