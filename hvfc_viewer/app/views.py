@@ -330,6 +330,13 @@ class ClientView:
                     return
                 time.sleep(PING_TIMEOUT)  # a frame that could not go out: the next one may
                 continue
+            # The next image is asked for now, not after the rest: the loop renders it at
+            # its next publication while this browser still decodes the last one, so the
+            # rest, not the publications' phase, paces the stream (one browser gets as
+            # many images as eight: bench_server.py --clients 1 8).
+            want = self.wanted()
+            if want is not None:
+                self._want_frame(*want)
             rest = MIN_IMAGE_PERIOD - (time.monotonic() - t_sent)
             if rest > 0.0:  # a page that draws fast still gets the time to decode it
                 time.sleep(rest)
