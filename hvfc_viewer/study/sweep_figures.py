@@ -375,7 +375,8 @@ def write_summary(spec: SweepSpec, rows: list[dict], out: pathlib.Path,
                 vals = [num(r, col) for r in rows if r["law"] == law and flag(r, "success")]
                 vals = [v for v in vals if math.isfinite(v)]
                 cells.append(f"{min(vals):.4g} .. {max(vals):.4g}" if vals else "none")
-            lines.append(f"| {SIGHT_LABELS[col]} | " + " | ".join(cells) + " |")
+            name = SIGHT_LABELS[col].replace("|", "\\|")  # one table cell
+            lines.append(f"| {name} | " + " | ".join(cells) + " |")
     for col in by_columns(spec, rows):
         lines += _by_table(spec, rows, col)
     lines += _touch_down(spec, rows)
