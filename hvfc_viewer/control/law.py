@@ -38,7 +38,7 @@ from ..rig.robot import NQ, DynamicsTerms
 from ..rig.scene import ConfigError, number
 from . import kernels as kn
 from . import layout
-from .records import GAINS, LAW_TERMS, TICK, Packed, span
+from .records import GAINS, LAW_TERMS, MEASUREMENTS, REFERENCES, TICK, Packed, size, span
 
 PAPER_GAINS = dict(K_s=0.00012, K_v=10.0, K_I=34.0, k_f=1.0,
                    B_d=(8.0, 8.0, 8.0, 8.0, 8.0, 5.0, 5.0), K_d=(4.0, 4.0, 4.0, 4.0, 2.0, 2.0, 2.0))
@@ -139,27 +139,46 @@ def _vector(name: str, value, n: int) -> np.ndarray:
 
 # The law's inputs are plain classes with __slots__, checked on construction: the compiled
 # law reads exactly the entries of these shapes. Treat them as immutable.
+def _in_record(dtype: np.dtype, values: dict[str, np.ndarray]) -> tuple[np.ndarray, dict]:
+    """A record's flat buffer holding `values` (the other fields 0), and views of them."""
+    buf = np.zeros(size(dtype))
+    views = {}
+    for name, value in values.items():
+        where, _ = span(dtype, name)
+        buf[where] = value
+        views[name] = buf[where]
+    return buf, views
+
+
 class Measurements:
-    __slots__ = ("q", "dq", "p", "F_e", "tau_e")
+    """q [rad], dq [rad/s] (7,); p [px] (2,) the marker's pixel as the camera saw it; F_e
+    [N] (3,) the force the tool applies to the environment, world; tau_e [Nm] (7,) the
+    external joint torques. p, F_e and tau_e are views of a MEASUREMENTS record (`record`),
+    the law's own input."""
+
+    __slots__ = ("q", "dq", "p", "F_e", "tau_e", "record")
 
     def __init__(self, q: np.ndarray, dq: np.ndarray, p: np.ndarray, F_e: np.ndarray,
                  tau_e: np.ndarray) -> None:
-        self.q = _vector("q", q, NQ)  # (7,) [rad]
-        self.dq = _vector("dq", dq, NQ)  # (7,) [rad/s]
-        self.p = _vector("p", p, 2)  # (2,) [px] the marker's pixel as the camera saw it
-        self.F_e = _vector("F_e", F_e, 3)  # (3,) [N] force the tool applies to the
-        # environment, world
-        self.tau_e = _vector("tau_e", tau_e, NQ)  # (7,) [Nm] external joint torques
+        self.q = _vector("q", q, NQ)
+        self.dq = _vector("dq", dq, NQ)
+        self.record, views = _in_record(MEASUREMENTS, dict(
+            p=_vector("p", p, 2), F_e=_vector("F_e", F_e, 3), tau_e=_vector("tau_e", tau_e, NQ),
+            seen=np.ones(1)))
+        self.p, self.F_e, self.tau_e = views["p"], views["F_e"], views["tau_e"]
 
 
 class References:
-    __slots__ = ("p_d", "F_d", "q_d")
+    """p_d [px] (2,) the target pixel, F_d [N] (3,) the desired contact force, world, q_d
+    [rad] (7,) the nullspace rest posture (dq_d = ddq_d = 0): views of a REFERENCES record
+    (`record`)."""
+
+    __slots__ = ("p_d", "F_d", "q_d", "record")
 
     def __init__(self, p_d: np.ndarray, F_d: np.ndarray, q_d: np.ndarray) -> None:
-        self.p_d = _vector("p_d", p_d, 2)  # (2,) [px] target pixel
-        self.F_d = _vector("F_d", F_d, 3)  # (3,) [N] desired contact force, world
-        self.q_d = _vector("q_d", q_d, NQ)  # (7,) [rad] nullspace rest posture
-        # (dq_d = ddq_d = 0)
+        self.record, views = _in_record(REFERENCES, dict(
+            p_d=_vector("p_d", p_d, 2), F_d=_vector("F_d", F_d, 3), q_d=_vector("q_d", q_d, NQ)))
+        self.p_d, self.F_d, self.q_d = views["p_d"], views["F_d"], views["q_d"]
 
 
 def _view(name: str, doc: str) -> property:
@@ -254,18 +273,17 @@ def _tick_template() -> np.ndarray:
     return tick.buf
 
 
-_TICK = _tick_template()
-# The law's inputs in a TICK record, and its terms (quick to fill: the public law's call)
-_P, _F_E, _TAU_E, _P_D, _F_D, _Q_D, _ZETA, _TERMS = (
-    span(TICK, name)[0] for name in ("meas.p", "meas.F_e", "meas.tau_e", "refs.p_d",
-                                     "refs.F_d", "refs.q_d", "law.zeta", "law"))
+# A TICK record is its measurements, its references, then the rest: the law's call joins
+# a Measurements' record, a References' and the rest of the template in one copy
+_MEAS, _REFS = span(TICK, "meas")[0], span(TICK, "refs")[0]
+assert _MEAS.start == 0 and _REFS.start == _MEAS.stop, "TICK: meas, refs first"
+_TICK_REST = _tick_template()[_REFS.stop:]
+_ZETA, _TERMS = span(TICK, "law.zeta")[0], span(TICK, "law")[0]
 
 
 def _law(terms: DynamicsTerms, meas: Measurements, ref: References, gains: Gains,
          camera: PinholeCamera, project_force: bool, zeta: np.ndarray | None) -> LawOutput:
-    tick = _TICK.copy()
-    tick[_P], tick[_F_E], tick[_TAU_E] = meas.p, meas.F_e, meas.tau_e
-    tick[_P_D], tick[_F_D], tick[_Q_D] = ref.p_d, ref.F_d, ref.q_d
+    tick = np.concatenate((meas.record, ref.record, _TICK_REST))
     if zeta is not None:
         tick[_ZETA] = _vector("zeta", zeta, 3)
     kn.law(terms.J, terms.M, terms.C, terms.dJ, terms.g, terms.x, meas.q, meas.dq, tick,
