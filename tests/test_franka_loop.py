@@ -16,7 +16,7 @@ import sys
 import numpy as np
 import pinocchio as pin
 import pytest
-from conftest import IN_CI, require_extra, scaled, slowness, wait_until
+from conftest import IN_CI, measure_slowness, require_extra, scaled, wait_until
 from franka_sim import FrankaSimProcess, FrankaSimUnavailableError, ensure_venv, free_loopback_host
 
 from hvfc_viewer.rig.backend import open_franka
@@ -34,9 +34,12 @@ PIXEL_TOLERANCE = 1.0  # [px] the tip at its target pixel
 NULLSPACE_TOLERANCE = 0.1  # [rad] |N (q - q_d)| at the end (measured 0.063)
 HELD_S, DRIFT_TOLERANCE = 5.0, 0.005  # [s], [rad] the posture still over the last 5 s
 COMPUTE_P99_MS = 0.3  # [ms] the loop's CPU time per tick, read() returned to write(), on
-# a quiet machine (times the machine's slowness now: conftest)
+# a quiet machine (times the machine's slowness with franka-sim running: conftest)
 KILL_AFTER = 2000  # the scenario's ticks before the server is killed
-_ABORT = re.compile(r"reflex|abort|error|violation", re.IGNORECASE)
+# franka-sim's reports of a refused command: an abort, a reflex, a limit violation, lost
+# commands (its communication check is off, so it only says so). (Not its "Error handling
+# client" of FrankaRobot's TCP probe before libfranka connects, nor of the client leaving.)
+_ABORT = re.compile(r"abort|reflex|violation|lost command", re.IGNORECASE)
 
 
 @pytest.fixture(scope="module")
@@ -85,7 +88,8 @@ def franka_run(sim_python, tmp_path_factory):
         metrics = run(load_scenario(SCENARIO), vision="project", duration=DURATION,
                       out=out, robot=robot)
         log = sim.log
-    return metrics, load_record(out), np.array(robot.sent), log
+        busy = measure_slowness()  # the machine's slowness with franka-sim on it
+    return metrics, load_record(out), np.array(robot.sent), log, busy
 
 
 @pytest.fixture(scope="module")
@@ -96,7 +100,7 @@ def mujoco_run(tmp_path_factory):
 
 
 def test_free_space_on_franka_sim_servoes_the_tip_within_the_limits(franka_run):
-    metrics, record, sent, server_log = franka_run
+    metrics, record, sent, server_log, busy = franka_run
     a = record.log
     q_d = np.deg2rad(record.scenario.scene.q0_deg)
     # the robot's clock: franka-sim's ticks, each one the loop's or counted as missed (it
@@ -112,7 +116,8 @@ def test_free_space_on_franka_sim_servoes_the_tip_within_the_limits(franka_run):
     drift = float(np.abs(a["q"][last] - a["q"][-1]).max())
     assert nullspace < NULLSPACE_TOLERANCE and drift < DRIFT_TOLERANCE
     assert metrics["robot_error"] is None and metrics["safety_stops"] == 0
-    assert not _ABORT.findall(server_log), server_log[-2000:]
+    aborts = [line for line in server_log.splitlines() if _ABORT.search(line)]
+    assert not aborts, "\n".join(aborts[:20])
     # the truth a real robot does not have: NaN; what it measures: finite
     assert np.all(np.isnan(a["F_e_true"])) and np.all(np.isnan(a["contact"]))
     assert np.all(np.isfinite(a["F_e"])) and np.all(np.isfinite(a["tau_e"]))
@@ -120,14 +125,14 @@ def test_free_space_on_franka_sim_servoes_the_tip_within_the_limits(franka_run):
     rate = np.abs(np.diff(sent, axis=0)).max() / 1e-3
     assert rate <= TORQUE_RATE_LIMIT
     assert np.all(np.abs(sent) <= TORQUE_LIMITS)
-    assert metrics["compute_cpu_p99_ms"] <= COMPUTE_P99_MS * slowness()
+    assert metrics["compute_cpu_p99_ms"] <= COMPUTE_P99_MS * busy
     print(f"\nfranka-sim: pixel error final {metrics['pixel_error_final_px']:.4f} px, "
           f"nullspace error {nullspace:.4f} rad (drift {drift:.1e} over the last "
           f"{HELD_S:g} s), {len(sent)} torques sent, max rate "
           f"{rate:.3f} Nm/s, max |tau| / limit {np.max(np.abs(sent) / TORQUE_LIMITS):.3f}, "
           f"compute p50/p99 CPU {metrics['compute_cpu_p50_ms']:.3f}/"
           f"{metrics['compute_cpu_p99_ms']:.3f} ms, wall {metrics['compute_p50_ms']:.3f}/"
-          f"{metrics['compute_p99_ms']:.3f} ms (machine slowness x{slowness():.2f}), missed "
+          f"{metrics['compute_p99_ms']:.3f} ms (machine slowness x{busy:.2f}), missed "
           f"{metrics['missed_deadlines']}")
 
 

@@ -186,6 +186,7 @@ def run(scenario: Scenario, vision: str = "render", law: str | None = None,
             t0 = time.perf_counter()
             while loop.steps < steps and loop.robot_error is None:
                 tick()
+            loop.arm.close()  # the motion finished now, not after the metrics and record
         wall = time.perf_counter() - t0
         if loop.log.n == 0:  # the robot stopped before the scenario's first tick
             raise RuntimeError(f"the run on {loop.robot_url} stopped before it began: "
