@@ -187,13 +187,25 @@ def test_a_killed_server_ends_the_run_in_a_safe_stop_with_its_record(sim_python,
 
 
 def test_the_page_shows_franka_sim_and_takes_clicks(sim_python, tmp_path):
-    """`hvfc serve --robot franka://127.0.0.x`: the robot's links and the virtual camera's
-    image reach a browser, the posture it shows is the robot's, and a click on the image
-    sets the target pixel."""
+    """`hvfc serve --robot franka://127.0.0.x`: the virtual camera's image reaches a
+    browser, the robot's links are where the robot's measured posture puts them, and a
+    click on the image, once the scenario runs, sets the target pixel."""
     from test_app import connected
-    from viser_client import free_port, matching
+    from viser_client import free_port
 
     from hvfc_viewer.app.page import IMAGE_NODE, App
+
+    model = PandaModel()
+    link5 = model.model.getFrameId("panda_link5")
+
+    def link5_from_q(q):
+        pin.framesForwardKinematics(model.model, model.data, q)
+        return model.data.oMf[link5].translation.copy()
+
+    def shown_link5(client):
+        moves = [m for m in client.messages("SetPositionMessage")
+                 if m["name"] == "/robot/panda_link5"]
+        return np.asarray(moves[-1]["position"], float) if moves else None
 
     with FrankaSimProcess(free_loopback_host(), python=sim_python) as sim:
         app = App(load_scenario(SCENARIO), port=free_port(), records_root=tmp_path,
@@ -201,20 +213,20 @@ def test_the_page_shows_franka_sim_and_takes_clicks(sim_python, tmp_path):
         try:
             assert app.loop.rig is not None
             with connected(app) as (client, view):
-                mark = client.mark()
-                client.wait_for(matching("SetPositionMessage", name="/robot/panda_link5"),
-                                since=mark, timeout=scaled(10.0))
                 client.wait_for(lambda m: m["type"] == "SceneNodeUpdateMessage"
                                 and m["name"] == IMAGE_NODE and "_data" in m["updates"],
-                                since=mark, timeout=scaled(10.0))
-                # the page's posture is the robot's (the plant follows it)
-                pub = wait_until(lambda: app.runner.latest(), what="a publication")
-                assert np.allclose(pub.snapshot.q, app.loop.plant.data.qpos, atol=0.05)
+                                timeout=scaled(10.0))
+                wait_until(lambda: not app.loop.starting, timeout=60.0,
+                           what="the robot at the scenario's start posture")
+                # the link where the robot's measured q puts it (the plant follows it)
+                wait_until(lambda: shown_link5(client) is not None and np.linalg.norm(
+                    shown_link5(client) - link5_from_q(app.runner.latest().snapshot.q))
+                    < 2e-3, what="link 5 at the robot's posture")
                 u, v = 330.0, 270.0
                 o, d = view.panel.ray_through_pixel(u, v)
                 client.click_scene(o, d)
                 wait_until(lambda: np.abs(app.loop.p_d_fixed - [u, v]).max() < 0.5,
                            what="p_d to follow the click")
-            assert app.loop.robot_error is None
+            assert app.loop.robot_error is None and not app.loop.stopped
         finally:
             app.stop()
