@@ -40,6 +40,7 @@ nav:
       - Sweeps: sweeps.md
       - Records and replay: records.md
       - Examples: examples.md
+      - Running on a real Franka: franka.md
   - What it shows:
       - The paper's experiments: experiments.md
       - The extended law: extended.md
