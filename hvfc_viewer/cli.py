@@ -75,7 +75,7 @@ def _robot(url: str) -> str:
     try:
         parse_robot_url(url)
     except ValueError as exc:
-        raise argparse.ArgumentTypeError(str(exc).removeprefix("--robot: ")) from None
+        raise argparse.ArgumentTypeError(str(exc)) from None
     try:
         import pylibfranka  # noqa: F401
     except ImportError:
@@ -83,11 +83,22 @@ def _robot(url: str) -> str:
     return url
 
 
+def _dry_run_alone(args: argparse.Namespace) -> bool:
+    """--dry-run without --robot: said (exit 2)."""
+    if args.dry_run and args.robot is None:
+        print(f"hvfc {args.command}: error: --dry-run needs --robot franka://HOST",
+              file=sys.stderr)
+        return True
+    return False
+
+
 def _run(args: argparse.Namespace) -> int:
     from .rig.device import DeviceError
     from .sim.runner import run
     from .sim.scenario import load_scenario
 
+    if _dry_run_alone(args):
+        return 2
     scenario = load_scenario(args.scenario)
     try:
         metrics = run(scenario, vision=args.vision, law=args.law, duration=args.duration,
@@ -191,12 +202,19 @@ def _sweep(args: argparse.Namespace) -> int:
 
 def _serve(args: argparse.Namespace) -> int:
     from .app.page import serve
+    from .rig.device import DeviceError
 
+    if _dry_run_alone(args):
+        return 2
     warning = loopback_warning(args.host)
     if warning:
         print(warning, file=sys.stderr, flush=True)
-    serve(scenario_path=args.scenario, host=args.host, port=args.port,
-          records_root=args.records, robot=args.robot, dry_run=args.dry_run)
+    try:
+        serve(scenario_path=args.scenario, host=args.host, port=args.port,
+              records_root=args.records, robot=args.robot, dry_run=args.dry_run)
+    except DeviceError as exc:  # no robot there
+        print(f"hvfc serve: {exc}", file=sys.stderr)
+        return 1
     return 0
 
 

@@ -40,10 +40,10 @@ def parse_robot_url(url: str) -> str:
     """The robot's host of "franka://HOST"; ValueError naming what is wrong."""
     parts = urlsplit(url)
     if parts.scheme not in ROBOT_SCHEMES or not parts.hostname or parts.path not in ("", "/"):
-        raise ValueError(f"--robot: a robot is given as franka://HOST (a Franka's FCI "
-                         f"address), not {url!r}")
+        raise ValueError(f"a robot is given as franka://HOST (a Franka's FCI address), "
+                         f"not {url!r}")
     if parts.port is not None:
-        raise ValueError(f"--robot {url}: libfranka's port is fixed (1337): give the host only")
+        raise ValueError(f"{url}: libfranka's port is fixed (1337): give the host only")
     return parts.hostname
 
 
