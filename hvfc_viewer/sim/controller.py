@@ -99,7 +99,18 @@ class Controller:
         self._params.fields.law = max(self._law_id, 0)
         self._user_law: Law | None = None if self._law_id >= 0 else law()
         if self._user_law is not None:
-            self._inputs = LawInputs(self.gains, self.camera)
+            self._inputs = u = LawInputs(self.gains, self.camera)
+            m, r = self._tick.fields.meas, self._tick.fields.refs
+            # the inputs the tick record holds, as pairs of views (copied each tick; a
+            # record's attribute costs microseconds, a view's copy a fraction of one)
+            self._from_tick = ((u.p, m.p), (u.p_d, r.p_d), (u.dp_d, r.dp_d), (u.F_e, m.F_e),
+                               (u.tau_e, m.tau_e), (u.q_d, r.q_d))
+            index = dict(u._scalars)
+            self._scalar_t, self._scalar_dt = index["t"], index["dt"]
+            self._scalar_seen = index["seen"]
+            self._law_tau, self._law_F_net = self._tick.fields.law.tau, self._tick.fields.law.F_net
+            meas = self._tick.part("meas")
+            self._seen = meas.buf[meas.dtype.fields["seen"][1] // 8:][:1]  # a view
         self._note("law", law=name)
 
     @property
@@ -241,26 +252,27 @@ class Controller:
     def _user_step(self, t, terms, q, dq, row) -> bool:
         """A user's law between the compiled references and the compiled safety layer."""
         u, tick = self._inputs, self._tick
-        f, rec = u.record.fields, u.record.buf
-        m, r = tick.fields.meas, tick.fields.refs
-        f.t, f.dt, f.seen = t, self.dt, m.seen
-        f.q, f.dq, f.M, f.C, f.g, f.J, f.dJ, f.x = (q, dq, terms.M, terms.C, terms.g, terms.J,
-                                                    terms.dJ, terms.x)
-        f.p, f.p_d, f.dp_d, f.F_e, f.tau_e, f.q_d = m.p, r.p_d, r.dp_d, m.F_e, m.tau_e, r.q_d
+        rec = u.record.buf
+        rec[self._scalar_t], rec[self._scalar_dt] = t, self.dt
+        rec[self._scalar_seen] = self._seen[0]
+        for view, value in ((u.q, q), (u.dq, dq), (u.M, terms.M), (u.C, terms.C),
+                            (u.g, terms.g), (u.J, terms.J), (u.dJ, terms.dJ), (u.x, terms.x),
+                            *self._from_tick):
+            view[...] = value
         prepare_law(terms.J, terms.x, dq, tick.buf, self._params.buf, self._state.buf, rec)
         u.refresh()
-        out = tick.fields.law
-        out.tau, out.F_net = 0.0, np.nan
+        tau, F_net = self._law_tau, self._law_F_net  # views of the tick's law terms
+        tau[:], F_net[:] = 0.0, np.nan
         if not self.stopped:
             try:
                 result = check_result(self._user_law.compute(u), self._law_name)
-                out.tau = result.tau
+                tau[:] = result.tau
                 if result.F_net is not None:
-                    out.F_net = result.F_net
+                    F_net[:] = result.F_net
             except Exception as exc:  # a user's law must not stop the loop: a safe stop
                 last = (str(exc).strip().splitlines() or [""])[-1]
                 self.law_error = f"{type(exc).__name__}: {last}" if last else type(exc).__name__
-                out.tau = 0.0
+                tau[:] = 0.0
                 stop_law_error(self._state.fields.safety)
         return finish_law(terms.J, terms.M, terms.C, terms.g, terms.x, q, dq, tick.buf,
                           self._params.buf, self._state.buf, row)
