@@ -16,7 +16,7 @@ def hvfc(*args, cwd=None):
 
 
 def test_shipped_names_resolve_and_a_path_still_works(tmp_path):
-    assert set(shipped_scenarios()) == {"default", "case1_ellipse", "case2_push"}
+    assert set(shipped_scenarios()) == {"default", "case1_ellipse", "case2_push", "free_space"}
     assert resolve_scenario("case2_push") == SCENARIOS_DIR / "case2_push.toml"
     f = tmp_path / "mine.toml"
     f.write_text("duration = 1.0\n")
@@ -28,16 +28,17 @@ def test_unknown_scenario_name_exits_2_listing_the_names(tmp_path):
     assert r.returncode == 2
     assert "Traceback" not in r.stderr
     assert ("scenario 'no_such_scenario' is neither a file nor a shipped scenario; shipped: "
-            "case1_ellipse, case2_push, default") in r.stderr
+            "case1_ellipse, case2_push, default, free_space") in r.stderr
     r = hvfc("serve", "--scenario", "nope.toml", cwd=tmp_path)
-    assert r.returncode == 2 and "shipped: case1_ellipse, case2_push, default" in r.stderr
+    assert r.returncode == 2
+    assert "shipped: case1_ellipse, case2_push, default, free_space" in r.stderr
 
 
 def test_scenarios_lists_each_name_with_its_first_comment_line():
     r = hvfc("scenarios")
     assert r.returncode == 0, r.stderr
     rows = {line.split()[0]: line.split(None, 1)[1] for line in r.stdout.splitlines()}
-    assert set(rows) == {"default", "case1_ellipse", "case2_push"}
+    assert set(rows) == {"default", "case1_ellipse", "case2_push", "free_space"}
     assert rows["case1_ellipse"].startswith("The paper's Case 1: track an ellipse")
     first = (SCENARIOS_DIR / "default.toml").read_text().splitlines()[0].lstrip("# ")
     assert rows["default"] == first

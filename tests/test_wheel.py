@@ -13,7 +13,7 @@ import pytest
 import tomllib
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
-SHIPPED = {"default", "case1_ellipse", "case2_push"}
+SHIPPED = {"default", "case1_ellipse", "case2_push", "free_space"}
 
 
 def _read_only(site_packages: pathlib.Path, cmd: list[str]) -> list[str]:
