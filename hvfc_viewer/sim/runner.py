@@ -76,14 +76,14 @@ TRUTH_METRICS = ("force_error_final_N", "force_error_max_N", "force_error_max_fi
 
 
 def compute_metrics(loop: Loop, wall_s: float) -> dict:
-    """The run's figures; a real robot's without the simulator's truth (None)."""
+    """The run's figures; a real robot's (its log's truth NaN) without them (None)."""
     import warnings
 
     with warnings.catch_warnings():  # a real robot's NaN truth: its figures None below
         warnings.simplefilter("ignore", RuntimeWarning)
         metrics = _metrics(loop, wall_s)
-    metrics.update(robot_metrics(loop))
-    if not loop.simulated:
+    truth = loop.log.arrays()["F_e_true"]
+    if len(truth) and np.all(np.isnan(truth)):
         metrics.update(dict.fromkeys(TRUTH_METRICS))
     return metrics
 
@@ -192,6 +192,7 @@ def run(scenario: Scenario, vision: str = "render", law: str | None = None,
             raise RuntimeError(f"the run on {loop.robot_url} stopped before it began: "
                                f"{loop.robot_error}")
         metrics = compute_metrics(loop, wall)
+        metrics.update(robot_metrics(loop))
         if out is not None:
             out = pathlib.Path(out)
             save_record(loop, out, metrics)
