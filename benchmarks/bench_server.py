@@ -89,11 +89,19 @@ def click_latency(app: App, client: ViserTestClient, client_id: int,
 
 
 def measure(n_clients: int, seconds: float, view: str | None = None, nice: int = 0,
-            query: str = "", threads: bool = False) -> None:
+            query: str = "", threads: bool = False, law: str | None = None) -> None:
     """One run: `n_clients` headless clients, plus a chromium page in `view` ("orbit" or
     "camera") if given, its threads at niceness `nice`, loaded with the URL `query`; with
-    `threads`, the CPU each of the server's threads used too."""
-    app = App(port=free_port()).start()
+    `threads`, the CPU each of the server's threads used too; `law`: the default scenario
+    run with this law instead of its own."""
+    scenario = None
+    if law is not None:
+        import dataclasses
+
+        from hvfc_viewer.sim.scenario import load_scenario
+
+        scenario = dataclasses.replace(load_scenario("default"), law=law)
+    app = App(scenario, port=free_port()).start()
     pw = chromium = page = None
     if view is not None:  # a real page too: Debian's chromium, headless, software WebGL
         from playwright.sync_api import sync_playwright
@@ -223,6 +231,9 @@ def main() -> None:
                          f"(default {views.PING_ROUND_TRIPS})")
     ap.add_argument("--threads", action="store_true",
                     help="also print the CPU each of the server's threads used")
+    ap.add_argument("--law", default=None,
+                    help="the law the page runs (default: the scenario's), e.g. a user's "
+                         "examples/laws/pvfc.py:PVFC")
     args = ap.parse_args()
     if args.round_trips < 1:
         ap.error(f"--round-trips must be at least 1, not {args.round_trips}")
@@ -230,11 +241,11 @@ def main() -> None:
     views.PING_ROUND_TRIPS = args.round_trips
     renders()
     for n in args.clients:
-        measure(n, args.seconds, threads=args.threads)
+        measure(n, args.seconds, threads=args.threads, law=args.law)
     if args.browser:
         for view in args.views:
             measure(args.browser_clients, args.seconds, view=view, nice=args.nice,
-                    query=args.query, threads=args.threads)
+                    query=args.query, threads=args.threads, law=args.law)
 
 
 if __name__ == "__main__":
