@@ -37,7 +37,6 @@ from ..rig.camera import PinholeCamera
 from ..rig.robot import NQ, DynamicsTerms
 from ..rig.scene import ConfigError, number
 from . import kernels as kn
-from . import layout
 from .records import GAINS, LAW_TERMS, MEASUREMENTS, REFERENCES, TICK, Packed, size, span
 
 PAPER_GAINS = dict(K_s=0.00012, K_v=10.0, K_I=34.0, k_f=1.0,
@@ -307,10 +306,6 @@ def pvfc(terms: DynamicsTerms, meas: Measurements, ref: References, gains: Gains
 
 
 LAWS = {"hvfc": hvfc, "pvfc": pvfc}  # the paper's two (the extended law: extended.py)
-# Every law the loop runs, by its id in the compiled step (layout.LAW_*)
-LAW_NAMES = layout.LAW_NAMES
-LAW_IDS = dict(zip(LAW_NAMES, (layout.LAW_HVFC, layout.LAW_PVFC, layout.LAW_EXTENDED),
-                   strict=True))
 
 
 def desired_force(F_e: np.ndarray, zeta: np.ndarray, f_d: float,

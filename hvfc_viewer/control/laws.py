@@ -9,9 +9,10 @@ package under the entry point group `hvfc_viewer.laws`.
 from __future__ import annotations
 
 from .api import Law, LawError, entry_point_laws, load_law_class
-from .layout import LAW_EXTENDED, LAW_HVFC, LAW_PVFC
+from .layout import LAW_EXTENDED, LAW_HVFC, LAW_NAMES, LAW_PVFC
 
-BUILTIN_LAWS = {"hvfc": LAW_HVFC, "pvfc": LAW_PVFC, "extended": LAW_EXTENDED}
+# the built-in laws by name -> their id in the compiled step
+BUILTIN_LAWS = dict(zip(LAW_NAMES, (LAW_HVFC, LAW_PVFC, LAW_EXTENDED), strict=True))
 
 
 def available_laws() -> tuple[str, ...]:
