@@ -218,7 +218,7 @@ def case2_figure(path, log: dict, snapshots: list, scenario, window: tuple[float
     lo, hi = float(np.min(q)), float(np.max(q))
     ax.set_ylim(lo - 0.05 * (hi - lo), hi + 0.45 * (hi - lo))  # room for the legend
     ax.set_ylabel("q [deg]")
-    ax.set_title("(b) Joint positions q (dashed: q_d, the nullspace rest posture)")
+    ax.set_title("(b) Joint positions q\n(dashed: q_d, the nullspace rest posture)")
     handles, labels = ax.get_legend_handles_labels()
     ax.legend(handles[:q.shape[1]], labels[:q.shape[1]], loc="upper center", fontsize=7,
               ncol=q.shape[1], columnspacing=0.8, handlelength=1.2)
@@ -230,8 +230,9 @@ def case2_figure(path, log: dict, snapshots: list, scenario, window: tuple[float
                label=f"paper's bound {PAPER_TAU_H_BOUND_NM:g} Nm")
     shade(ax)
     ax.set_ylabel("||tau_h|| [Nm]")
-    ax.set_title("(c) Interaction torque ||tau_h|| = ||tau_e + J^T F_e||")
-    ax.legend(loc="upper right", fontsize=8)
+    ax.set_title("(c) Interaction torque\n||tau_h|| = ||tau_e + J^T F_e||")
+    ax.set_ylim(0, 1.45 * max(PAPER_TAU_H_BOUND_NM, float(th.max())))
+    ax.legend(loc="upper left", fontsize=7, ncol=2)
 
     ax = fig.add_subplot(cells[2])
     fz = -log["F_e"][:, 2]
@@ -244,8 +245,8 @@ def case2_figure(path, log: dict, snapshots: list, scenario, window: tuple[float
     shade(ax)
     ax.set_ylabel("F_z [N]")
     ax.set_ylim(0, max(12.0, 1.1 * float(np.max(fz))))
-    ax.set_title(f"(d) Contact force along z: during the hand within "
-                 f"{metrics['F_z_deviation_max_N']:.3f} N of its settled value")
+    ax.set_title(f"(d) Contact force along z\n(hand acting: within "
+                 f"{metrics['F_z_deviation_max_N']:.3f} N of the settled F_z)")
     ax.legend(loc="lower right", fontsize=7, ncol=2)
 
     for k, (cell, axis) in enumerate(zip(cells[3:5], ("u", "v"), strict=True)):
@@ -262,8 +263,8 @@ def case2_figure(path, log: dict, snapshots: list, scenario, window: tuple[float
         ax.set_ylabel(f"{axis} [px]")
         ax.set_ylim(float(np.median(d)) - 3 * PAPER_PIXEL_BOUND_PX,
                     float(np.median(d)) + 3 * PAPER_PIXEL_BOUND_PX)
-        ax.set_title(f"({'ef'[k]}) Pixel position {axis}: during the hand within "
-                     f"{metrics[f'{axis}_deviation_max_px']:.3f} px of its settled value")
+        ax.set_title(f"({'ef'[k]}) Pixel position {axis}\n(hand acting: within "
+                     f"{metrics[f'{axis}_deviation_max_px']:.3f} px of its settled value)")
         ax.legend(loc="lower right", fontsize=7, ncol=2)
 
     ax = fig.add_subplot(cells[5])
@@ -274,8 +275,9 @@ def case2_figure(path, log: dict, snapshots: list, scenario, window: tuple[float
             ax.plot(t, f_h[:, k], lw=1.1, label=f"f_h,{name}")
     shade(ax)
     ax.set_ylabel("f_h [N, world]")
-    ax.set_title(f"(g) The hand's pull on panda_link{hand.link} (scripted)")
-    ax.legend(loc="upper right", fontsize=8)
+    ax.set_title(f"(g) The hand's pull on panda_link{hand.link}\n(scripted)")
+    ax.set_ylim(-1.5 * np.linalg.norm(hand.force), 2.2 * np.linalg.norm(hand.force))
+    ax.legend(loc="upper left", fontsize=7, ncol=2)
     return _save(fig, path)
 
 

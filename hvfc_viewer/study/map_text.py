@@ -212,7 +212,7 @@ def map_why(cams) -> list[str]:
     if lost:
         lines.append(
             f"- *Below |ζ·n| ~ 0.3 HVFC does not keep contact:* at {_where(lost)} it is in "
-            "contact on " + ", ".join(
+            "contact on " + " and ".join(
                 f"{100 * num(c.rows['hvfc'], 'contact_fraction_after_first_contact'):.0f} %"
                 for c in lost)
             + " of the ticks after the first contact, the grazing views' flutter of the "
@@ -223,8 +223,7 @@ def map_why(cams) -> list[str]:
             f"{min(c.zeta_dot_n_min for c in wiping_ok):.2f}* ({_where(wiping_ok)}), where "
             "HVFC is at best "
             f"{100 * (1 - min(k[id(c)]['rms_ratio'] for c in wiping_ok)):.0f} % closer. From "
-            "the first contact on, the touch-down (its impact, and the one-tick lift-off "
-            "while the reference ramps up) puts them at "
+            "the first contact on, the touch-down (its impact and rebound) puts them at "
             f"{_range_of(wiping_ok, 'hvfc', 'force_error_max_filtered_N')} N (HVFC) and "
             f"{_range_of(wiping_ok, 'pvfc', 'force_error_max_filtered_N')} N (PVFC) there.")
     lines += ["", "So on this rig the two halves of the claim exclude each other: the views "
