@@ -43,6 +43,7 @@ nav:
       - Running on a real Franka: franka.md
   - What it shows:
       - The paper's experiments: experiments.md
+      - The experiments' report: figures/report/report.md
       - The extended law: extended.md
       - Stability: stability.md
       - Safety: safety.md
