@@ -1,44 +1,19 @@
 """A browser that draws without a GPU gets the lighter page by itself.
 
-Chromium's software WebGL (SwiftShader), Mesa's llvmpipe and the like draw a 1280x800 page
-in 26-37 ms on a 2-core machine (with the simulation beside it, 11-19 frames a second), and a
-page shows about one camera image per two frames it draws. At pixel ratio 0.5 (viser's
-`?fixedDpr=0.5`; viser's own adaptive ratio stops at 0.75) the same page draws 22-26 frames
-a second and shows 9-11.7 camera images a second, where at 1 it showed 5.6-9
-(`benchmarks/bench_server.py --browser`, README).
+Software WebGL (Chromium's SwiftShader, Mesa's llvmpipe) draws a full page in tens of
+milliseconds on a 2-core machine beside the simulation, and shows fewer camera images the
+more frames it draws. So on a software renderer the page takes pixel ratio 0.5 (viser's
+`?fixedDpr=0.5`), a 3D canvas without multisampling (`?msaa=1` keeps it) and at most
+SOFTWARE_FPS frames a second (`?fps=N` sets the cap, `?fps=0` lifts it); a browser with a
+GPU, or a URL that names these, is left as it is. The measurements behind each choice are
+in docs/page.md and docs/benchmarks.md.
 
-viser reads the pixel ratio from the page's URL when the page starts, and the server cannot
-set it. So each browser, once connected, is sent a short script that asks its WebGL for the
-renderer's name; a software renderer on a URL that names no `fixedDpr` reloads the page at
-LIGHT_PAGE_QUERY. A browser with a GPU is left as it is, and a URL that names a pixel ratio
-keeps it: `?fixedDpr=1` is the full resolution on any machine. The script leaves what it
-found in `window.__hvfcGl` ({renderer, software, switching}), for tests and for a curious
-user's console.
-
-That script comes once the page has started, so it can only reload it. The pages this
-package serves (`viser_server`) run a script of their own before viser's client starts
-(HEAD_JS, in the page's `<head>`), which does the same without the reload, and one more
-thing the server could not do at all: on a software renderer it creates the 3D canvas
-without multisampling (viser's client asks for it, react-three-fiber's default). Rasterised on
-the CPU, a multisampled frame costs a third more of the GPU process's time at pixel ratio 0.5
-(24.8 ms against 17.2, `benchmarks/bench_page.py`); beside the simulation the 3D view at
-1280x800 drew 40-49 frames a second without it against 24-28 with it, and showed 13.1-14.3
-camera images a second against 11.1-12.8 (3 alternating runs, README). `?msaa=1` keeps
-multisampling; a browser with a GPU is left as it is. The page's state then says
-`early: true`, and the connect-time script has nothing left to do.
-
-On a software renderer the head script also paces the page's frames: the callbacks the
-page asks `requestAnimationFrame` for run together in one browser frame, at most
-SOFTWARE_FPS such frames a second (`?fps=N` sets the cap in any browser, `?fps=0` lifts
-it; the page's state says `fps`). Unpaced, the page draws as often as its frames let it,
-each frame takes the page's cores for tens of milliseconds, and the camera image, decoded
-in what time is left, is shown less often the more frames are drawn. Beside the
-simulation on the 2 cores, in a slow hour: unpaced the 3D view drew 17.7-22.5 frames a
-second, chromium took 1.12-1.14 cores and showed 7.1-9.1 camera images a second; paced at
-15, 13.6-14.1 frames, 0.94-0.98 cores, 10.3-11.9 images (with one round trip per image in
-views.py, where the unpaced page needed two; README). `window.__hvfcNativeRaf` is the
-browser's own `requestAnimationFrame`, for a probe that counts the browser's frames
-(tests/page_probe.py).
+The pages this package serves (`viser_server`) run a script of ours before viser's client
+starts (HEAD_JS, first in the page's `<head>`), which sets all three without a reload and
+leaves what it found in `window.__hvfcGl` ({renderer, software, fps, early}).
+`window.__hvfcNativeRaf` is the browser's own `requestAnimationFrame`, for a probe that
+counts the browser's frames (tests/page_probe.py). A page served without the head script
+gets a connect-time script that can only reload it at LIGHT_PAGE_QUERY.
 
 The same servers decode every message a browser sends through the pages' input funnel
 (inputs.py) before viser handles it.

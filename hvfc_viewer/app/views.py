@@ -2,34 +2,20 @@
 view, or the camera view (it looks through the eye-to-hand camera, the image filling the
 canvas), with its own view controls, and its own paced image stream.
 
-Pacing, in the orbit view (the panel is a texture of the 3D scene): a browser that draws
-with software WebGL can take a tenth of a second per frame; the page takes in new messages
-once per frame, and an image it takes in is decoded asynchronously and drawn a frame
-later; a newer image taken in before then cancels that decode. If images come faster than
-that, every new one overtakes the previous and the picture freezes (measured: one shown a
-second or less, whatever the send rate). So each browser gets the newest camera frame only
-once it could show the previous one: after sending a frame, its stream thread makes
-PING_ROUND_TRIPS round trips through the page's message queue (a localStorage read, which
-the page answers in the frame that takes it in), and only then sends the next. A page that
-draws without a GPU draws at most 15 frames a second (software_gl: its frames paced, and
-the figures); one round trip then suffices, where the unpaced page needed two (with one,
-each image overtook the last).
-
-The camera view shows the browser a picture rather than a texture (camera_picture): the
-camera image with the 3D scene's overlays drawn into it by the server (picture_overlays,
-against the frame's depth image), while that page's 3D scene is paused; the stream sends
-the next picture once the page says it has shown the last one.
+Pacing: a page that draws with software WebGL takes in new messages once per frame and
+decodes an image asynchronously; images sent faster than it shows them overtake one
+another and the picture freezes. So each browser gets the newest camera frame only once it
+could show the previous one: in the orbit view after PING_ROUND_TRIPS round trips through
+the page's message queue (a localStorage read the page answers in the frame that takes it
+in); in the camera view, which shows a picture rather than a texture (camera_picture: the
+image with the 3D overlays drawn into it by the server, picture_overlays), once the page
+says it has shown the last one. In both, no sooner than MIN_IMAGE_PERIOD after the last
+image. The measurements behind these choices: docs/page.md.
 
 Each browser asks the loop for the frame it will show next (`wanted`): in the 3D view at
-the smallest resolution still as tall as its panel is drawn (a page without a GPU draws
-the small panel 144 px tall: a frame at half resolution, which costs the loop's thread
-about 0.6 of a full one), in the camera view the full frame and its depth image; a hidden
-panel asks for none.
-
-In both, no sooner than MIN_IMAGE_PERIOD after the last image (a page that draws fast may
-still be decoding; and each image is a render of the loop's). A frame that cannot go out
-(an error while sending) is recorded in `stream_error`, and the stream goes on while the
-browser is connected.
+the smallest resolution still as tall as its panel is drawn, in the camera view the full
+frame and its depth image; a hidden panel asks for none. A frame that cannot go out is
+recorded in `stream_error`, and the stream goes on while the browser is connected.
 """
 
 from __future__ import annotations

@@ -1,57 +1,30 @@
 """The extended law (`law = "extended"`): the paper's HVFC plus terms that go beyond it.
 
-Each term is named here, has its gain in the scenario's `[controller]` table and defaults to
-the value measured to work (README, "The extended law"); with every gain 0 the extended law
-is HVFC exactly.
+Each term has its gain in the scenario's `[controller]` table and defaults to the value
+measured to work (docs/extended.md, with the measurements and what was tried); with every
+gain 0 the extended law is HVFC exactly.
 
-- **Velocity feed-forward** (`K_ff`, default 1): the paper's law is a regulator: its
-  damping -(K_v + Dbar^+ Dbar^T K_I) dx resists the motion a moving target asks for, and
-  the soft vision spring (~29 N/m) pays for it with tens of pixels of lag. The target's
-  image velocity dp_d gives the Cartesian velocity that produces it on the image plane,
-  dx_d: [a_1^T; a_2^T; zeta^T] dx_d = [z du_d; z dv_d; 0] (eq. 4: dp = A dx / z, with A at
-  the target pixel, and no motion along the line of sight, which the force loop owns),
-  and the damping acts on dx - K_ff dx_d instead of dx:
-      F_ff = K_ff (K_v + Dbar^+ Dbar^T K_I) dx_d,
-  its change limited to `FF_RATE` (20 N/s): a target that starts to move at once (the
-  Case 1 ellipse, the page's ellipse button) is taken up within ~0.2 s, not as a jolt.
-- **The tool's axis held, in the nullspace** (`K_o`, `B_o`): the paper's law controls the
-  tip's three translations and leaves the hand's orientation to the joint-space impedance
-  about q_d; as the tip slides over the surface the hand tilts until its edge touches the
-  surface (Case 1: in ~3-5 % of the wiping's ticks, each a force error of several N at the
-  wrist). A spring-damper on the hand's axis a (its z) toward the axis a_0 it had at the
-  start, tau_o = J_w^T (K_o (a x a_0) - B_o w), w = J_w dq, acts through the nullspace
-  projector, N^T tau_o = tau_o - J^T Lambda J M^-1 tau_o: it leaves the tip's task
-  untouched (eq. 9: J M^-1 N^T = 0).
-- **Press, then slide** (`press_first`, default on; `T_press`, default 0.4 s): while the
-  force reference ramps up after a touch, the vision stiffness is scaled by (f_ref / f_d)^2,
-  so the tip does not slide fast before it presses (MuJoCo's soft frictional contact lifts
-  a sliding tip by ~mu 2 timeconst dampratio^2 v_t, README: at a fraction of f_d a slide
-  of a few cm/s lifts it off; squared, the scale stays low further into the ramp than
-  f_ref / f_d, which let a 25 % slower ramp lift off). The scale falls from 1 no faster
-  than 1 / T_press: cut at once, at the touch, the vision force that was carrying the tip
-  across the image goes into the contact (Case 1: 3.3 N against a reference of 0.4 N);
-  T_press = 0 cuts at once.
-  (Holding the slide from the start as well, so that the tip comes down along the line of
-  sight, gave a softer Case 1 touch-down, 4.0 N of error instead of 6.3, but at grazing
-  views the line of sight meets the surface far away: it lost the slopes sweep's case at
-  |zeta . n| = 0.1 that HVFC converges in. Not kept.)
-- **Touch-down damping** (`B_t`, default 5 N s/m): while the force reference ramps up in
-  contact, extra damping along the line of sight, F_t = -B_t zeta zeta^T dx, on top of
-  the paper's K_v (10 N s/m). The impact leaves the contact's penetration ringing (the
-  soft contact's own dampratio 0.3) while the tip still slides; the damping lowers the
-  rebound that lifts it off before the force has built up. Not faded with the
-  vision weight: the force loop runs on while the marker is unseen. Its price is a bias
-  of B_t zeta^T dx on the force while the tip slides along the surface, so it stays small.
-- **The force loop kept fast at grazing views** (`c_graze`, default 0.1): along zeta the
-  paper's force loop sees the contact through its normal: a push along zeta presses by
-  (zeta . n) per metre, and zeta^T F_e is (zeta . n) of the normal force, so the loop's gain
-  falls as (zeta . n)^2 (Remark 2's grazing warning): at |zeta . n| = 0.016 the force takes
-  ~8 s to settle (the grazing sweep). Where c = |zeta . F_e| / ||F_e||, the measured force's
-  direction (no surface normal is known), is below `c_graze` in contact, k_f is scaled by
-  (c_graze / c)^2, at most GRAZE_MAX: the loop is then as fast as the paper's at
-  |zeta . n| = c_graze, down to |zeta . n| = c_graze / sqrt(GRAZE_MAX) = 0.02, and 25 times
-  the paper's below. (A larger scale lost the contact at |zeta . n| < 0.01: a push along a
-  line of sight that nearly grazes the surface slides the tip along it, off its edge.)
+- **Velocity feed-forward** (`K_ff`): the paper's law is a regulator whose damping resists
+  the motion a moving target asks for. The target's image velocity dp_d gives the
+  Cartesian velocity dx_d that moves the pixel so on the image plane and not along the
+  line of sight, [a_1^T; a_2^T; zeta^T] dx_d = [z du_d; z dv_d; 0] (eq. 4), and the damping
+  acts on dx - K_ff dx_d: F_ff = K_ff (K_v + Dbar^+ Dbar^T K_I) dx_d, its change limited
+  to FF_RATE.
+- **The tool's axis held, in the nullspace** (`K_o`, `B_o`): a spring-damper on the hand's
+  axis a toward the axis a_0 it had at the start, tau_o = J_w^T (K_o (a x a_0) - B_o w),
+  through the nullspace projector N^T, so the tip's task is untouched (eq. 9); without it
+  the hand tilts as the tip slides until its edge touches the surface.
+- **Press, then slide** (`press_first`, `T_press`): while the force reference ramps up
+  after a touch, the vision stiffness is scaled by (f_ref / f_d)^2, falling from 1 no
+  faster than 1 / T_press, so the tip presses before it slides (a soft frictional contact
+  lifts a sliding tip).
+- **Touch-down damping** (`B_t`): while the force ramps up in contact, extra damping along
+  the line of sight, F_t = -B_t zeta zeta^T dx, against the impact's rebound; not faded
+  with the vision weight (the force loop runs on unseen).
+- **The force loop kept fast at grazing views** (`c_graze`): along zeta the force loop's
+  gain falls as (zeta . n)^2; where c = |zeta . F_e| / ||F_e|| (no surface normal is
+  known) is below `c_graze` in contact, k_f is scaled by (c_graze / c)^2, at most
+  GRAZE_MAX.
 """
 
 from __future__ import annotations
