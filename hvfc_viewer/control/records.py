@@ -54,17 +54,21 @@ LAW_TERMS = _record(("tau", NQ), ("F_c", 3), ("tau_null", NQ), ("zeta", 3),
 # [m/s], the ramp [N/s], dt [s], the time without contact before the approach resumes
 # [s], the force below which Remark 2's direction blends into zeta [N], the fixed world
 # direction of F_d (NaN: along the measured force), the share of the approach force a
-# soft touch must press along zeta [-] and how long it must hold [s]
+# soft touch must press along zeta [-] and how long it must hold [s]; `along_control` (0/1):
+# F_d along the control force F_c of the tick before (Case 1's text), not the measured one
 FORCE_PARAMS = _record(("f_d",), ("threshold",), ("approach_speed",), ("ramp",), ("dt",),
-                       ("release",), ("blend",), ("direction", 3), ("touch",), ("touch_s",))
+                       ("release",), ("blend",), ("direction", 3), ("touch",), ("touch_s",),
+                       ("along_control",))
 
 # The controller's state: in contact (0/1), ticks without contact, the shaped f_d, ticks a
 # soft touch has held; the force-bound reflex (0/1) and the ticks in a row the bound has
 # been passed; the vision weight w in [0, 1] and the point [m] that holds the tip's place
 # while the marker is not seen; the extended law's feed-forward force [N] of the last tick
-# and the share of the vision stiffness press-then-slide holds back
+# and the share of the vision stiffness press-then-slide holds back; the last tick's
+# control force F_c [N] (a user's law: its F_net), the direction of F_d along F_c
 CONTROLLER_STATE = _record(("contact",), ("ticks",), ("f_ref",), ("touch",), ("reflex",),
-                           ("over",), ("w",), ("hold", 3), ("ff", 3), ("press",))
+                           ("over",), ("w",), ("hold", 3), ("ff", 3), ("press",),
+                           ("F_c_last", 3))
 
 # The safety layer's parameters: the force bound [N] (NaN: 3 f_d), the reflex's pull-back
 # gain, the tool-tip speed limit [m/s] and its brake [N s/m], the ticks a limit may be held

@@ -79,7 +79,10 @@ def _references(J, x, dq, t, P, S):
     f = P.force
     update_reflex(sp, c, m.F_e, f.f_d)
     f_ref = force_reference(f, c, m.F_e, zeta, dx, P.gains)
-    desired_force(m.F_e, zeta, f_ref, f.direction, f.blend, t.refs.F_d)
+    # Remark 2 reads F_d along the measured force; Case 1's text along the control force,
+    # of the tick before (this tick's F_c depends on F_d)
+    along = c.F_c_last if f.along_control > 0.0 else m.F_e
+    desired_force(along, zeta, f_ref, f.direction, f.blend, t.refs.F_d)
     return f_ref
 
 
@@ -153,6 +156,8 @@ def _after_law(J, M, g, x, q, dq, t, P, S, row):
     place held while the marker is lost, the safety layer and the guard, and the tick's log
     row. Returns whether the guard refused a non-finite command."""
     F_net, tau_cmd, tau = t.law.F_net.copy(), t.law.tau.copy(), np.empty(NQ)
+    for r in range(3):  # for the next tick's F_d, when it reads along F_c
+        S.controller.F_c_last[r] = t.law.F_c[r]
     _hold_place(J, x, t, P, S, F_net, tau_cmd)
     active = _safety(J, M, g, q, dq, t, P, S, F_net, tau_cmd, tau)
     _log(J, q, dq, t, S, tau, active, row)
@@ -271,5 +276,7 @@ def finish_law(J, M, C, g, x, q, dq, tick, params, state, row):
     o = t.law
     if math.isnan(o.F_net[0]):
         _designed_force(J, M, C, g, dq, o.tau, o.F_net)
+    for r in range(3):  # a user's law's control force, as far as the rig knows it
+        o.F_c[r] = o.F_net[r]
     o.V = np.nan
     return _after_law(J, M, g, x, q, dq, t, P, S, row)

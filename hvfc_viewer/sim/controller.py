@@ -69,7 +69,8 @@ class Controller:
         f.f_d, f.threshold, f.approach_speed, f.ramp = (fc.f_d, fc.contact_threshold,
                                                         fc.approach_speed, fc.ramp)
         f.dt, f.release, f.blend = self.dt, CONTACT_RELEASE, DIRECTION_BLEND
-        f.direction = np.nan if fc.direction is None else fc.direction
+        f.along_control = 1.0 if fc.direction == "control" else 0.0
+        f.direction = np.nan if fc.direction in (None, "control") else fc.direction
         f.touch, f.touch_s = SOFT_TOUCH, SOFT_TOUCH_S
 
     def _views(self) -> None:

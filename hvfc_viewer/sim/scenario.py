@@ -34,7 +34,9 @@ DURATION_MAX_S = 3600.0  # [s] a run's longest simulated duration (its log: ~2.2
 @dataclass(frozen=True)
 class ForceConfig:
     f_d: float = 8.0  # [N] desired contact force magnitude
-    direction: tuple[float, float, float] | None = None  # None: "measured" (Remark 2)
+    direction: tuple[float, float, float] | str | None = None  # None: "measured" (Remark
+    # 2: F_d along F_e), "control" (Case 1's text: along the last tick's F_c), or a world
+    # direction
     approach_speed: float = 0.03  # [m/s] speed along zeta before contact
     ramp: float = 20.0  # [N/s] rise of the force reference after first contact
     contact_threshold: float = 1.0  # [N] ||F_e|| above which the tool counts as in contact
@@ -268,10 +270,10 @@ def scenario_from_dict(doc: dict) -> Scenario:
     f = t["force"]
     direction = f.get("direction", "measured")
     if isinstance(direction, str):
-        if direction != "measured":
-            raise ConfigError(f"force.direction: expected \"measured\" or [x, y, z], "
-                              f"got {direction!r}")
-        direction = None
+        if direction not in ("measured", "control"):
+            raise ConfigError(f"force.direction: expected \"measured\", \"control\" or "
+                              f"[x, y, z], got {direction!r}")
+        direction = None if direction == "measured" else direction
     else:
         d = np.array(vector("force.direction", direction, 3))
         if np.linalg.norm(d) < 1e-9:
