@@ -88,7 +88,8 @@ def test_a_bad_record_exits_2_naming_what_is_wrong(tmp_path):
     with pytest.raises(ConfigError, match="log.npz: unreadable"):
         load_record(tmp_path)
     r = hvfc("export", str(tmp_path / "nope"))
-    assert r.returncode == 2 and "give --csv FILE, --rerun FILE.rrd, --mp4 FILE.mp4 or several" in r.stderr
+    assert r.returncode == 2
+    assert "give --csv FILE, --rerun FILE.rrd, --mp4 FILE.mp4 or several" in r.stderr
 
 
 def test_export_without_the_rerun_extra_says_how_to_install_it(monkeypatch):
