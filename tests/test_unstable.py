@@ -46,7 +46,7 @@ def test_the_plant_refuses_a_non_finite_force():
 def test_a_billion_newton_push_is_a_safe_stop_not_a_reset():
     """Before: MuJoCo reset itself (time back to 0, the arm at its zero pose), the safe
     stop named the overspeed and the run had "diverged": false."""
-    loop = Loop(billion_newton_push(), vision="project")
+    loop = Loop.from_scenario(billion_newton_push(), vision="project")
     try:
         for _ in range(int(round(PUSH_AT / loop.dt))):
             loop.tick()
@@ -132,7 +132,8 @@ def test_a_velocity_no_physics_can_integrate_freezes_the_plant_at_rest():
 def test_ten_times_the_maximum_on_every_link_keeps_the_physics_sound():
     """1000 N on each robot link, sideways then down, 0.4 s: MuJoCo never warns (the
     safety layer may stop the arm, which is its job); the bound leaves a margin of 10."""
-    loop = Loop(scenario_from_dict({"duration": 0.4}), vision="project", log=False)
+    loop = Loop.from_scenario(scenario_from_dict({"duration": 0.4}), vision="project",
+                              log=False)
     plant = loop.plant
     links = [plant.model.body(i).name for i in sorted(plant._robot_bodies)][1:]
     assert len(links) == 12  # links 1-8, the hand, its tool-tip frame and the fingers
