@@ -14,7 +14,7 @@ import os
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
-from hvfc_viewer.rig.scene import ConfigError  # noqa: E402
+from hvfc_viewer.errors import ConfigError  # noqa: E402
 from hvfc_viewer.sim.runner import run  # noqa: E402
 from hvfc_viewer.sim.scenario import scenario_from_dict  # noqa: E402
 

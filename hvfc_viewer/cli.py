@@ -39,7 +39,7 @@ def _flag(check, integer: bool = False):
     here); a refusal exits 2 naming the flag (argparse adds "argument --flag: ")."""
 
     def parse(text: str):
-        from .rig.scene import ConfigError
+        from .errors import ConfigError
 
         try:
             value = int(text) if integer else float(text)
@@ -425,7 +425,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from .rig.scene import ConfigError
+    from .errors import ConfigError
 
     args = build_parser().parse_args(argv)
     try:

@@ -141,7 +141,8 @@ def test_the_flags_admit_what_the_scenario_keys_admit():
     """--duration: (0, 3600] s like the scenario's duration key (one rule, in
     sim/scenario.py); the others their own ranges."""
     from hvfc_viewer.cli import build_parser
-    from hvfc_viewer.sim.scenario import DURATION_MAX_S, ConfigError, scenario_from_dict
+    from hvfc_viewer.errors import ConfigError
+    from hvfc_viewer.sim.scenario import DURATION_MAX_S, scenario_from_dict
 
     p = build_parser()
     assert p.parse_args(["run", "default", "--duration", "3600"]).duration == DURATION_MAX_S

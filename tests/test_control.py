@@ -13,9 +13,10 @@ from hvfc_viewer.control.law import (
     hvfc,
     pvfc,
 )
+from hvfc_viewer.errors import ConfigError
 from hvfc_viewer.rig.camera import PinholeCamera
 from hvfc_viewer.rig.robot import TORQUE_LIMITS, TORQUE_RATE_LIMIT
-from hvfc_viewer.rig.scene import CameraConfig, ConfigError
+from hvfc_viewer.rig.scene import CameraConfig
 
 CAM = CameraConfig()
 CAMERA = PinholeCamera.from_config(CAM)

@@ -12,8 +12,8 @@ import numpy as np
 import pytest
 from matplotlib import image as mpimg
 
+from hvfc_viewer.errors import ConfigError
 from hvfc_viewer.rig import world
-from hvfc_viewer.rig.scene import ConfigError
 from hvfc_viewer.sim.scenario import scenario_from_dict
 from hvfc_viewer.study import contact, experiments, report, signals
 

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from conftest import require_extra
 
-from hvfc_viewer.rig.scene import ConfigError
+from hvfc_viewer.errors import ConfigError
 from hvfc_viewer.sim.log import LOG_FIELDS, csv_header
 from hvfc_viewer.study import export, video
 

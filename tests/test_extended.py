@@ -19,10 +19,11 @@ from hvfc_viewer.control.extended import (
 )
 from hvfc_viewer.control.law import Gains, Measurements, References, hvfc, pvfc
 from hvfc_viewer.control.records import CONTROLLER_STATE, Packed
+from hvfc_viewer.errors import ConfigError
 from hvfc_viewer.rig.camera import PACKED_RECORD as CAMERA_RECORD
 from hvfc_viewer.rig.camera import PinholeCamera
 from hvfc_viewer.rig.robot import MARKER_RADIUS, Q0_DEG, PandaModel
-from hvfc_viewer.rig.scene import CameraConfig, ConfigError, rpy_matrix
+from hvfc_viewer.rig.scene import CameraConfig, rpy_matrix
 from hvfc_viewer.sim.loop import Loop
 from hvfc_viewer.sim.runner import compute_metrics, force_errors_since_contact, run
 from hvfc_viewer.sim.scenario import load_scenario, scenario_from_dict

@@ -7,7 +7,7 @@ import dataclasses
 import numpy as np
 import pytest
 
-from hvfc_viewer.rig.scene import ConfigError
+from hvfc_viewer.errors import ConfigError
 from hvfc_viewer.sim.loop import Loop
 from hvfc_viewer.sim.scenario import load_scenario, scenario_from_dict
 

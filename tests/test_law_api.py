@@ -12,7 +12,7 @@ import pytest
 
 from hvfc_viewer.control.api import Law, LawError, LawResult
 from hvfc_viewer.control.laws import available_laws, resolve_law
-from hvfc_viewer.rig.scene import ConfigError
+from hvfc_viewer.errors import ConfigError
 from hvfc_viewer.sim.loop import Loop
 from hvfc_viewer.sim.scenario import load_scenario, scenario_from_dict
 

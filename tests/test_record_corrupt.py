@@ -12,7 +12,7 @@ from record_samples import DELETE, copy_of, make_sample, with_arrays, with_meta,
 from record_samples import write_frames as frames_csv
 
 from hvfc_viewer import cli
-from hvfc_viewer.rig.scene import ConfigError
+from hvfc_viewer.errors import ConfigError
 from hvfc_viewer.sim.record import load_record
 
 EYE = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]

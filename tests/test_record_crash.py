@@ -21,7 +21,7 @@ from viser_client import ViserTestClient, free_port, matching
 
 from hvfc_viewer.app.realtime import RealtimeRunner
 from hvfc_viewer.app.recorder import RECORD_LABEL, Recorder
-from hvfc_viewer.rig.scene import ConfigError
+from hvfc_viewer.errors import ConfigError
 from hvfc_viewer.sim.log import ROW_WIDTH
 from hvfc_viewer.sim.loop import Loop
 from hvfc_viewer.sim.record import load_record, record_meta, write_record

@@ -21,8 +21,8 @@ from record_samples import DELETE, copy_of, make_sample, with_arrays, with_meta,
 from hvfc_viewer.app.mirror import draw_overlays
 from hvfc_viewer.app.replay import status_text
 from hvfc_viewer.app.replay_scene import plot_series
+from hvfc_viewer.errors import ConfigError
 from hvfc_viewer.rig.plant import Plant
-from hvfc_viewer.rig.scene import ConfigError
 from hvfc_viewer.sim.log import LOG_FIELDS, ROW_WIDTH
 from hvfc_viewer.sim.record import load_record
 from hvfc_viewer.sim.record_check import MAX_IMAGE_PX

@@ -14,7 +14,7 @@ import pytest
 from conftest import require_extra, wait_until
 from viser_client import ViserTestClient, free_port, matching
 
-from hvfc_viewer.rig.scene import ConfigError
+from hvfc_viewer.errors import ConfigError
 from hvfc_viewer.sim.log import LOG_FIELDS
 from hvfc_viewer.sim.record import load_record, save_record
 from hvfc_viewer.sim.scenario import load_scenario, scenario_from_dict

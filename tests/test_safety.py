@@ -19,9 +19,10 @@ from hvfc_viewer.control.law import GAIN_MAX, PAPER_GAINS, Gains
 from hvfc_viewer.control.records import CONTROLLER_STATE, LOG_ROW, Packed, size
 from hvfc_viewer.control.safety import SafetyConfig
 from hvfc_viewer.control.step import STOPPED_BIT, controller_step
+from hvfc_viewer.errors import ConfigError
 from hvfc_viewer.rig.camera import PinholeCamera
 from hvfc_viewer.rig.robot import MARKER_RADIUS, Q0_DEG, TORQUE_LIMITS, PandaModel
-from hvfc_viewer.rig.scene import CameraConfig, ConfigError, rpy_matrix
+from hvfc_viewer.rig.scene import CameraConfig, rpy_matrix
 from hvfc_viewer.sim.loop import Loop
 from hvfc_viewer.sim.runner import run
 from hvfc_viewer.sim.scenario import scenario_from_dict

@@ -24,11 +24,12 @@ from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 
 from hvfc_viewer.control.safety import MAX_FORCE_BOUND_N
+from hvfc_viewer.errors import ConfigError
 from hvfc_viewer.rig.plant import DISTURBANCE_MAX_N, Plant
 from hvfc_viewer.sim import scenario as scn
 from hvfc_viewer.sim.loop import Loop
 from hvfc_viewer.sim.runner import compute_metrics
-from hvfc_viewer.sim.scenario import ConfigError, resolve_scenario, scenario_from_dict
+from hvfc_viewer.sim.scenario import resolve_scenario, scenario_from_dict
 
 DEFAULT = tomllib.loads(resolve_scenario("default").read_text())
 TICKS = 50

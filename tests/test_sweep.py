@@ -18,7 +18,7 @@ import pytest
 from conftest import require_extra
 
 from hvfc_viewer import cli
-from hvfc_viewer.rig.scene import ConfigError
+from hvfc_viewer.errors import ConfigError
 from hvfc_viewer.study import sweep
 from hvfc_viewer.study.sight import SIGHT_COLUMNS
 from hvfc_viewer.study.sweep import (

@@ -9,10 +9,11 @@ import json
 import numpy as np
 import pytest
 
+from hvfc_viewer.errors import ConfigError
 from hvfc_viewer.rig.plant import DISTURBANCE_MAX_N, Plant
 from hvfc_viewer.sim.loop import Loop
 from hvfc_viewer.sim.runner import compute_metrics, run
-from hvfc_viewer.sim.scenario import ConfigError, Disturbance, scenario_from_dict
+from hvfc_viewer.sim.scenario import Disturbance, scenario_from_dict
 
 PUSH_AT = 0.3  # [s]
 

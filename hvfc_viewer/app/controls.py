@@ -19,7 +19,7 @@ import viser
 
 from ..control.law import F_D_RANGE, GAIN_MAX, PAPER_GAINS, Gains
 from ..control.laws import available_laws
-from ..rig.scene import ConfigError
+from ..errors import ConfigError
 from ..sim.loop import Loop
 from ..sim.scenario import TargetConfig
 from .realtime import Published, RealtimeRunner

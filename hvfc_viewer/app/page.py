@@ -25,9 +25,9 @@ import numpy as np
 import viser
 from viser import _messages
 
+from ..errors import ConfigError
 from ..rig.plant import Plant
 from ..rig.raycast import RobotRaycast
-from ..rig.scene import ConfigError
 from ..sim.loop import Loop
 from ..sim.scenario import Scenario, load_scenario
 from ..sim.targets import check_ellipse

@@ -35,7 +35,8 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
-from ..rig.scene import ConfigError, number
+from ..errors import ConfigError
+from ..rig.scene import number
 from .kernels import _solve_spd
 from .layout import KERNEL_OPTS
 from .records import EXTENDED_PARAMS, Packed

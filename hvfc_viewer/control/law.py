@@ -33,9 +33,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ..errors import ConfigError
 from ..rig.camera import PinholeCamera
 from ..rig.robot import NQ, DynamicsTerms
-from ..rig.scene import ConfigError, number
+from ..rig.scene import number
 from . import kernels as kn
 from .records import GAINS, LAW_TERMS, MEASUREMENTS, REFERENCES, TICK, Packed, size, span
 

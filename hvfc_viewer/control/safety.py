@@ -30,8 +30,9 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
+from ..errors import ConfigError
 from ..rig.robot import JOINT_SPEED_LIMITS, NQ
-from ..rig.scene import ConfigError, number
+from ..rig.scene import number
 from .law import F_D_RANGE
 from .layout import (
     KERNEL_OPTS,

@@ -11,13 +11,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ..errors import ConfigError
 from .robot import Q0_DEG
 
 JOINT_FRICTION = ("none", "identified")
 
-
-class ConfigError(ValueError):
-    """A malformed or impossible parameter; the message names it."""
 
 
 def vector(name: str, value, n: int) -> tuple[float, ...]:

@@ -28,7 +28,8 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
-from .scene import ConfigError, number
+from ..errors import ConfigError
+from .scene import number
 
 TAU_E_SOURCES = ("exact", "observer")
 _BLOCK = 1000  # random draws are made this many ticks at a time

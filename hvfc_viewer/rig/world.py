@@ -19,6 +19,7 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
+from ..errors import ConfigError
 from ..paths import ASSETS_DIR, panda_description_dir
 from .camera import MUJOCO_TO_VISION, PinholeCamera, look_at_rotation
 from .robot import (
@@ -29,7 +30,7 @@ from .robot import (
     TORQUE_LIMITS,
     PandaModel,
 )
-from .scene import ConfigError, SceneConfig
+from .scene import SceneConfig
 
 CAMERA = "eth_camera"
 SURFACE = "surface"

@@ -13,13 +13,13 @@ import math
 
 import numpy as np
 
+from ..errors import ConfigError
 from ..rig.backend import WristForce, open_franka
 from ..rig.camera import PinholeCamera
 from ..rig.device import Robot
 from ..rig.plant import Plant
 from ..rig.reach import TargetAdmission
 from ..rig.robot import PandaModel
-from ..rig.scene import ConfigError
 from ..rig.sim_robot import SimRobot
 from .controller import Controller
 from .events import RunLog

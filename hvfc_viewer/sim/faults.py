@@ -16,7 +16,8 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from ..rig.scene import ConfigError, number, vector
+from ..errors import ConfigError
+from ..rig.scene import number, vector
 
 OCCLUDER_RADIUS = 3.0  # the occluder's radius, in marker radii
 OCCLUDER_GREY = (128, 128, 128)

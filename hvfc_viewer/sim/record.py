@@ -35,7 +35,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..rig.scene import ConfigError
+from ..errors import ConfigError
 from .log import ROW_WIDTH, csv_header, split_rows
 from .record_check import (
     FRAME_COLUMNS,

@@ -14,7 +14,7 @@ import zipfile
 
 import numpy as np
 
-from ..rig.scene import ConfigError
+from ..errors import ConfigError
 from .log import LOG_FIELDS
 from .scenario import Scenario, run_duration, scenario_from_dict
 

@@ -20,10 +20,11 @@ from ..control.extended import ExtendedGains
 from ..control.law import F_D_RANGE, PAPER_GAINS, Gains
 from ..control.laws import resolve_law
 from ..control.safety import SafetyConfig
+from ..errors import ConfigError
 from ..paths import SCENARIOS_DIR
 from ..rig.plant import DISTURBANCE_MAX_N
 from ..rig.robot import Q0_DEG
-from ..rig.scene import CameraConfig, ConfigError, SceneConfig, SurfaceConfig, number, vector
+from ..rig.scene import CameraConfig, SceneConfig, SurfaceConfig, number, vector
 from ..rig.sensors import SensorConfig
 from .faults import Occlusion, SurfaceMotion, parse_occlusions, parse_surface_motions
 

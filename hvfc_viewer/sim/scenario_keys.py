@@ -28,8 +28,8 @@ import sys
 import numpy as np
 import tomllib
 
+from ..errors import ConfigError
 from ..paths import SCENARIOS_DIR
-from ..rig.scene import ConfigError
 from . import scenario as sc_mod
 
 PROBE = 1e300  # far beyond any bound: the validator names the bound it crosses

@@ -5,8 +5,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..errors import ConfigError
 from ..rig.reach import TargetAdmission
-from ..rig.scene import ConfigError
 from .scenario import Scenario, TargetConfig
 
 ELLIPSE_SAMPLES = 48  # points checked along an ellipse

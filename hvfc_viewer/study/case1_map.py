@@ -39,7 +39,7 @@ import time
 import numpy as np
 import tomllib
 
-from ..rig.scene import ConfigError
+from ..errors import ConfigError
 from . import signals, sweep
 from .figures import PAPER_FORCE_BOUND_N, PAPER_MUCH_CLOSER
 from .sweep_figures import num, was_run

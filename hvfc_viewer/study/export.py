@@ -40,8 +40,8 @@ import pathlib
 import cv2
 import numpy as np
 
+from ..errors import ConfigError
 from ..rig.meshes import load_visual_meshes
-from ..rig.scene import ConfigError
 from ..rig.world import FINGERS, VISUAL_LINKS
 from ..sim.log import LOG_COLUMNS, LOG_FIELDS
 from ..sim.record import Record

@@ -89,7 +89,7 @@ class Playback:
         self.log = record.log
         self.ticks = record.ticks
         if self.ticks == 0:
-            from ..rig.scene import ConfigError
+            from ..errors import ConfigError
 
             raise ConfigError(f"record {record.folder}: the log is empty (no tick recorded)")
         self.dt = float(meta["dt"])

@@ -19,7 +19,7 @@ import sys
 import time
 from collections.abc import Callable, Iterable
 
-from ..rig.scene import ConfigError
+from ..errors import ConfigError
 from .sight import SIGHT_COLUMNS, sight
 from .sweep_spec import Case, SweepSpec, succeeded
 

@@ -2,9 +2,9 @@
 
 from __future__ import annotations
 
+from ..errors import ConfigError
 from ..rig.camera import PinholeCamera
 from ..rig.reach import TargetAdmission
-from ..rig.scene import ConfigError
 from ..rig.world import build_model
 from ..sim.scenario import scenario_from_dict
 from ..sim.targets import check_targets

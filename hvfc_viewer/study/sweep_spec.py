@@ -44,8 +44,9 @@ import tomllib
 
 from ..control.api import LawError
 from ..control.laws import BUILTIN_LAWS, resolve_law
+from ..errors import ConfigError
 from ..paths import ASSETS_DIR
-from ..rig.scene import ConfigError, number
+from ..rig.scene import number
 from ..sim.loop import VISION_MODES
 from ..sim.scenario import shipped_scenarios
 from .sweep_checks import StartChecks

@@ -24,7 +24,7 @@ import cv2
 import mujoco
 import numpy as np
 
-from ..rig.scene import ConfigError
+from ..errors import ConfigError
 from ..sim.record import Record
 from .marks import PATH_SECONDS, draw_overlays
 from .playback import Playback
