@@ -14,10 +14,7 @@ from __future__ import annotations
 import argparse
 import functools
 import json
-import os
 import sys
-
-os.environ.setdefault("MUJOCO_GL", "egl")
 
 
 def _version() -> str:

@@ -17,14 +17,13 @@ from collections.abc import Callable
 import numpy as np
 import viser
 
-from ..control.law import F_D_RANGE, GAIN_MAX, PAPER_GAINS, Gains
+from ..control.law import F_D_RANGE, GAIN_MAX, GRAZING, PAPER_GAINS, Gains
 from ..control.laws import available_laws
 from ..errors import ConfigError
 from ..sim.loop import Loop
 from ..sim.scenario import TargetConfig
 from .realtime import Published, RealtimeRunner
 
-GRAZING = 0.5  # |zeta . n| below this: force control degrades (Remark 2)
 GRAB_LINKS = tuple(f"panda_link{i}" for i in range(1, 8))
 # The sliders end at the gains' documented maxima (control/law.py GAIN_MAX), f_d's at its
 # admissible range (F_D_RANGE); the input funnel holds a browser's values to these ranges

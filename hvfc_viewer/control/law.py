@@ -57,6 +57,10 @@ GAIN_MAX = dict(K_s=2e-3, K_v=100.0, K_I=100.0, k_f=2.0,
 # [N] the force set point's admissible range, in a scenario file and on the page alike: the
 # safety layer's force bound (3 f_d unless fixed) is derived only from an admitted f_d.
 F_D_RANGE = (0.5, 30.0)
+# |zeta . n| below this the line of sight grazes the surface: the force loop acts along zeta,
+# nearly tangent to it, so the contact force is barely controlled and may flutter or be
+# lost (the paper's Remark 2, its notes); the runner flags such a view, the page warns
+GRAZING = 0.5
 
 
 def _diag(name: str, value, n: int, hi=None) -> np.ndarray:

@@ -12,13 +12,13 @@ import time
 
 import numpy as np
 
+from ..control.law import GRAZING
 from ..rig.sensors import LowPass
 from .loop import WINDOW_PX, Loop
 from .record import save_record
 from .scenario import Scenario
 
 FINAL_WINDOW = 0.5  # [s] the "final" errors are means over the run's last half second
-GRAZING = 0.5  # |zeta . n| below this: the force loop may flutter (the paper's notes)
 IMPACT_WINDOW = 0.5  # [s] the first touch's peak: from the first contact until the force
 # reference could have ramped to f_d (f_d / ramp) and this long after
 FT_VIEW_HZ = 100.0  # [Hz] the low-pass of `force_error_max_filtered_N`: a real F/T

@@ -32,7 +32,6 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import os
 import pathlib
 import time
 
@@ -148,7 +147,6 @@ def damping_bias(log: dict, robot, K_v, k_f: float, start: float) -> dict:
 def run_map_case(case_spec: dict) -> dict:
     """One (case, law) of the map, headless: `sweep.run_case`'s row plus `map_metrics`
     (the run's log is read in the worker, never written)."""
-    os.environ.setdefault("MUJOCO_GL", "egl")
     from ..sim.loop import Loop
     from ..sim.runner import compute_metrics
     from ..sim.scenario import scenario_from_dict

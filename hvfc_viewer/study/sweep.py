@@ -76,7 +76,6 @@ def run_case(case_spec: dict) -> dict:
     case's parameters, every metric of `sim.runner.compute_metrics`, success, error (empty,
     or the exception a run raised: the sweep goes on), wall_s and cpu_s [s] (the worker's
     wall and CPU time for the case, set-up included)."""
-    os.environ.setdefault("MUJOCO_GL", "egl")
     from ..sim.runner import run
     from ..sim.scenario import scenario_from_dict
 

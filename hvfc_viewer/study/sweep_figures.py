@@ -20,11 +20,11 @@ from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 from matplotlib.patches import Patch
 
+from ..control.law import GRAZING
 from .sight import SIGHT_COLUMNS, SIGHT_LABELS
 from .sweep_spec import SUCCESS_FORCE_N, SUCCESS_PIXEL_PX, SweepSpec, lookup
 
 LOG_FLOOR = 1e-4  # errors below this are drawn at it on the log axes
-GRAZING = 0.5  # |zeta . n| below which the runner flags a grazing view
 DPI = 120
 TOUCH_DOWN_TILT_DEG = 35.0  # [deg] the surfaces the touch-down goal is for (<= 2 f_d)
 # Units of the scenario keys a sweep varies most (assets/scenarios/default.toml lists all).
