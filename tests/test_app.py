@@ -425,7 +425,8 @@ def test_the_loop_renders_each_frame_at_the_size_the_browsers_draw_it(app, clien
     assert pub.image.shape == (480, 640, 3)
     client.send_gui_value("camera image", "hidden")
     wait_until(lambda: view.wanted() is None, what="the panel hidden")
-    time.sleep(scaled(0.5))  # (a frame asked for before)
+    time.sleep(scaled(0.5))  # (a frame asked for before: rendered, or still wanted)
+    wait_until(lambda: not app.runner.frame_wanted, what="the frame asked for before")
     seq = app.runner.latest().image_seq
     time.sleep(1.0)
     assert app.runner.latest().image_seq == seq
@@ -547,7 +548,7 @@ def test_several_clients_see_the_same_simulation(app):
 def test_realtime_pacing_with_one_client(app, client):
     """The loop runs, paced: never ahead of the wall clock (a lag under MAX_LAG is made
     up); how fast it runs is the benchmark's (test_realtime: the pacing, exact)."""
-    from hvfc_viewer.app.realtime import MAX_LAG
+    from hvfc_viewer.sim.realtime import MAX_LAG
 
     t_wall, t_sim = time.perf_counter(), app.loop.plant.time
     time.sleep(2.0)

@@ -12,9 +12,9 @@ import numpy as np
 import pytest
 from conftest import scaled, wait_until
 
-from hvfc_viewer.app import realtime
-from hvfc_viewer.app.realtime import MAX_LAG, RealtimeRunner
+from hvfc_viewer.sim import realtime
 from hvfc_viewer.sim.loop import Loop
+from hvfc_viewer.sim.realtime import MAX_LAG, RealtimeRunner
 from hvfc_viewer.sim.scenario import scenario_from_dict
 
 TICK = 0.001  # [s] the loop's simulated time step
@@ -186,7 +186,7 @@ def test_commands_from_other_threads_apply_and_bad_ones_are_recorded(loop):
 def test_display_frames_come_when_asked_with_a_recent_depth_image(loop):
     """A frame per request; its depth image (a quarter of its resolution) rendered again
     only when it is DEPTH_MAX_AGE old, and none when no reader asks for it."""
-    from hvfc_viewer.app.realtime import DEPTH_MAX_AGE, DEPTH_SCALE
+    from hvfc_viewer.sim.realtime import DEPTH_MAX_AGE, DEPTH_SCALE
 
     r = RealtimeRunner(loop)
     r.start()
@@ -279,7 +279,7 @@ def test_a_display_frame_comes_at_the_largest_resolution_asked_for(loop):
     before a publication, the largest resolution wins; a paused loop renders its frame
     again only when it is asked for larger; a scale that is not one of DISPLAY_SCALES is
     refused with a clear error."""
-    from hvfc_viewer.app.realtime import DISPLAY_SCALES
+    from hvfc_viewer.sim.realtime import DISPLAY_SCALES
 
     r = RealtimeRunner(loop)
     r.start()

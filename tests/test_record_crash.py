@@ -19,11 +19,11 @@ from conftest import wait_until
 from record_samples import copy_of, make_sample
 from viser_client import ViserTestClient, free_port, matching
 
-from hvfc_viewer.app.realtime import RealtimeRunner
 from hvfc_viewer.app.recorder import RECORD_LABEL, Recorder
 from hvfc_viewer.errors import ConfigError
 from hvfc_viewer.sim.log import ROW_WIDTH
 from hvfc_viewer.sim.loop import Loop
+from hvfc_viewer.sim.realtime import RealtimeRunner
 from hvfc_viewer.sim.record import load_record, record_meta, write_record
 from hvfc_viewer.sim.scenario import load_scenario
 from hvfc_viewer.study.export import export_csv
@@ -183,7 +183,7 @@ def test_the_recorder_streams_while_recording_and_the_stop_makes_it_whole(tmp_pa
 CHILD = """
 import sys, time
 import viser
-from hvfc_viewer.app.realtime import RealtimeRunner
+from hvfc_viewer.sim.realtime import RealtimeRunner
 from hvfc_viewer.app.recorder import Recorder
 from hvfc_viewer.sim.loop import Loop
 from hvfc_viewer.sim.scenario import load_scenario

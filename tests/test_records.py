@@ -341,9 +341,9 @@ def test_replay_page_serves_seeks_steps_and_plays(headless, monkeypatch):
 def test_page_recorder_writes_a_record_that_replays(tmp_path):
     import viser
 
-    from hvfc_viewer.app.realtime import RealtimeRunner
     from hvfc_viewer.app.recorder import RECORD_LABEL, STOP_LABEL, Recorder
     from hvfc_viewer.sim.loop import Loop
+    from hvfc_viewer.sim.realtime import RealtimeRunner
 
     loop = Loop.from_scenario(_scenario(), vision="render", log=False)
     runner = RealtimeRunner(loop, realtime=False)

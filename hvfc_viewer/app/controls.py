@@ -21,8 +21,8 @@ from ..control.law import F_D_RANGE, GAIN_MAX, GRAZING, PAPER_GAINS, Gains
 from ..control.laws import available_laws
 from ..errors import ConfigError
 from ..sim.loop import Loop
+from ..sim.realtime import Published, RealtimeRunner
 from ..sim.scenario import TargetConfig
-from .realtime import Published, RealtimeRunner
 
 GRAB_LINKS = tuple(f"panda_link{i}" for i in range(1, 8))
 # The sliders end at the gains' documented maxima (control/law.py GAIN_MAX), f_d's at its

@@ -16,10 +16,10 @@ import viser
 from ..rig.camera import PinholeCamera
 from ..rig.plant import Plant
 from ..rig.scene import SurfaceConfig
+from ..sim.realtime import Published
 from ..sim.scenario import Scenario
 from ..study.marks import PATH_SECONDS, draw_overlays
 from .picture_overlays import PUSH_ARROW_SCALE, draw_scene_overlays
-from .realtime import Published
 from .scene_nodes import Overlays, add_robot, add_stage, pose_robot
 
 

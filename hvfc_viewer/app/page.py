@@ -29,6 +29,7 @@ from ..errors import ConfigError
 from ..rig.plant import Plant
 from ..rig.raycast import RobotRaycast
 from ..sim.loop import Loop
+from ..sim.realtime import RealtimeRunner, serve_until_interrupted
 from ..sim.scenario import Scenario, load_scenario
 from ..sim.targets import check_ellipse
 from .connections import Views
@@ -36,7 +37,6 @@ from .controls import Controls
 from .inputs import InputFunnel
 from .mirror import SceneMirror, surface_hit
 from .plots import Plots
-from .realtime import RealtimeRunner, serve_until_interrupted
 from .recorder import DEFAULT_ROOT as DEFAULT_RECORDS
 from .recorder import Recorder
 from .software_gl import LIGHT_PAGE_QUERY, viser_server

@@ -31,10 +31,10 @@ import numpy as np
 import viser
 
 from ..sim.loop import Loop
+from ..sim.realtime import RealtimeRunner
 from ..sim.record import FRAME_COLUMNS, STREAM_DIR, RecordStream, record_meta, write_record
 from ..sim.runner import compute_metrics
 from ..study.playback import log_segments
-from .realtime import RealtimeRunner
 
 DEFAULT_ROOT = "records"
 RECORD_LABEL = "record"

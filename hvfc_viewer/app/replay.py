@@ -23,10 +23,10 @@ import time
 import numpy as np
 import viser
 
+from ..sim.realtime import serve_until_interrupted
 from ..sim.record import Record, load_record
 from ..study.playback import Playback
 from .mirror import PATH_SECONDS, draw_overlays
-from .realtime import serve_until_interrupted
 from .replay_scene import ReplayPlots, ReplayScene
 from .software_gl import lighten_if_software, viser_server
 

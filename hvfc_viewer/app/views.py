@@ -32,9 +32,9 @@ import viser
 import viser.transforms as vtf
 
 from ..rig.camera import PinholeCamera
+from ..sim.realtime import DISPLAY_SCALES
 from .camera_picture import Picture
 from .camera_view import Letterbox, ViewerPose, camera_pose, pip_panel, pose_matches
-from .realtime import DISPLAY_SCALES
 from .software_gl import LIGHT_PAGE_NOTE, lighten_if_software
 
 # A browser can leave while its stream thread is sending to it; viser drops what is sent

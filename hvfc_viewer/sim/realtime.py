@@ -43,7 +43,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..rig.plant import DISTURBANCE_MAX_N
-from ..sim.loop import Loop, Snapshot
+from .loop import Loop, Snapshot
 
 MAX_LAG = 0.1  # [s] behind wall clock by more than this: drop the deficit
 RTF_WINDOW = 1.0  # [s] wall-clock window of the real-time-factor estimate
@@ -184,6 +184,11 @@ class RealtimeRunner:
 
     def latest(self) -> Published | None:
         return self._latest
+
+    @property
+    def frame_wanted(self) -> bool:
+        """A display frame has been asked for and not yet rendered."""
+        return self._scale_wanted != 0
 
     def want_frame(self, depth: bool = False, scale: int = 1) -> None:
         """Ask for a new display frame at 1/`scale` of the camera's resolution (1, 2 or
