@@ -7,14 +7,29 @@ the browser), `hvfc export RECORD --csv FILE | --rerun FILE.rrd | --mp4 FILE.mp4
 for other tools).
 
 A SCENARIO is a shipped scenario's name (`hvfc scenarios` lists them) or a TOML file.
+
+Here: the parser (its flags and their checks) and `main`; the subcommands themselves are in
+cli_commands.py.
 """
 
 from __future__ import annotations
 
 import argparse
 import functools
-import json
 import sys
+
+from .cli_commands import (
+    experiment_command,
+    export_command,
+    loopback_warning,
+    replay_command,
+    run_command,
+    scenarios_command,
+    serve_command,
+    sweep_command,
+)
+
+__all__ = ["HelpFormatter", "build_parser", "loopback_warning", "main"]
 
 
 def _version() -> str:
@@ -80,176 +95,7 @@ def _robot(url: str) -> str:
     return url
 
 
-def _dry_run_alone(args: argparse.Namespace) -> bool:
-    """--dry-run without --robot: said (exit 2)."""
-    if args.dry_run and args.robot is None:
-        print(f"hvfc {args.command}: error: --dry-run needs --robot franka://HOST",
-              file=sys.stderr)
-        return True
-    return False
-
-
-def _run(args: argparse.Namespace) -> int:
-    from .rig.device import DeviceError
-    from .sim.runner import run
-    from .sim.scenario import load_scenario
-
-    if _dry_run_alone(args):
-        return 2
-    scenario = load_scenario(args.scenario)
-    try:
-        metrics = run(scenario, vision=args.vision, law=args.law, duration=args.duration,
-                      out=args.out, readout=args.readout, robot=args.robot,
-                      dry_run=args.dry_run)
-    except (DeviceError, RuntimeError) as exc:  # no robot there, or stopped at once
-        print(f"hvfc run: {exc}", file=sys.stderr)
-        return 1
-    print(json.dumps(metrics))
-    if metrics["robot_error"] is not None:
-        print(f"hvfc run: safe stop: {metrics['robot_error']}; the record holds the run up "
-              f"to it", file=sys.stderr)
-        return 1
-    if metrics["simulation_unstable"] is not None:
-        print(f"hvfc run: the simulation went unstable ({metrics['simulation_unstable']}); "
-              f"the plant froze there and the run is reported as diverged", file=sys.stderr)
-        return 1
-    return 0
-
-
 EXPERIMENTS = ("case1", "case2", "contact", "case1-map", "all")
-
-
-def _experiment(args: argparse.Namespace) -> int:
-    import pathlib
-
-    from .study import case1_map, contact, experiments, figures, report
-
-    out = pathlib.Path(args.out or ("experiments" if args.case == "all"
-                                    else f"experiments/{args.case}"))
-    try:
-        if args.case == "case1":
-            result = experiments.run_case1(out, args.duration, args.vision)
-            summary = {"metrics": str(out / "metrics.json"), "figure": str(result.figure),
-                       **result.metrics}
-        elif args.case == "case2":
-            result = experiments.run_case2(out, args.duration, args.vision)
-            summary = {"metrics": str(out / "metrics.json"), "figure": str(result.figure),
-                       **result.metrics}
-        elif args.case == "case1-map":
-            result = case1_map.run_map(out, args.duration)
-            summary = {"map": str(out / "map.md"), "figure": str(result.figure),
-                       "readings_not_yet_available": result.missing}
-        elif args.case == "contact":
-            study = contact.run_contact_study(duration=args.duration or 15.0)
-            out.mkdir(parents=True, exist_ok=True)
-            (out / "contact.json").write_text(json.dumps(contact.dataclass_dict(study),
-                                                         indent=2) + "\n")
-            fig = figures.contact_figure(out / "contact.png", study)
-            summary = {"study": str(out / "contact.json"), "figure": str(fig), **study.scene}
-        else:
-            result = report.run_all(out, vision=args.vision, duration=args.duration)
-            print(report.bounds_markdown(result.bounds))
-            summary = {"report": str(result.report),
-                       "bounds": [dict(case=b.case, claim=b.claim, ours=b.ours, met=b.met)
-                                  for b in result.bounds]}
-    except ValueError as exc:
-        print(f"hvfc: error: {exc}", file=sys.stderr)
-        return 2
-    print(json.dumps(summary))
-    return 0
-
-
-def loopback_warning(host: str, can: str = "steer the robot (the page has no login)"
-                     ) -> str | None:
-    """A warning for a server that listens beyond this machine (None for loopback)."""
-    import ipaddress
-
-    if host == "localhost":
-        return None
-    try:
-        if ipaddress.ip_address(host).is_loopback:
-            return None
-    except ValueError:  # a host name
-        pass
-    return (f"hvfc: warning: serving on {host}: anyone who can reach this address can "
-            f"{can}; use 127.0.0.1 to keep it local")
-
-
-def _sweep(args: argparse.Namespace) -> int:
-    from .study.sweep import run_sweep
-    from .study.sweep_spec import load_spec
-
-    spec = load_spec(args.spec)  # every case validated before any runs
-    try:
-        result = run_sweep(spec, args.out, workers=args.workers, engine=args.engine,
-                           address=args.address, resume=args.resume)
-    except KeyboardInterrupt:
-        print(f"\nhvfc sweep: interrupted; the finished runs are in {args.out}/results.csv, "
-              f"--resume continues", file=sys.stderr)
-        return 130
-    print(f"hvfc sweep: {len(result.rows)} rows in {result.out / 'results.csv'} "
-          f"({result.refused} refused by the rig at their start); summary "
-          f"{result.out / 'summary.md'}", file=sys.stderr)
-    if result.errors:
-        print(f"hvfc sweep: {result.errors} runs raised (the error column says why)",
-              file=sys.stderr)
-        return 1
-    return 0
-
-
-def _serve(args: argparse.Namespace) -> int:
-    from .app.page import serve
-    from .rig.device import DeviceError
-
-    if _dry_run_alone(args):
-        return 2
-    warning = loopback_warning(args.host)
-    if warning:
-        print(warning, file=sys.stderr, flush=True)
-    try:
-        serve(scenario_path=args.scenario, host=args.host, port=args.port,
-              records_root=args.records, robot=args.robot, dry_run=args.dry_run)
-    except DeviceError as exc:  # no robot there
-        print(f"hvfc serve: {exc}", file=sys.stderr)
-        return 1
-    return 0
-
-
-def _replay(args: argparse.Namespace) -> int:
-    from .app.replay import replay
-
-    warning = loopback_warning(args.host, can="watch the record")
-    if warning:
-        print(warning, file=sys.stderr, flush=True)
-    replay(args.record, host=args.host, port=args.port)
-    return 0
-
-
-def _export(args: argparse.Namespace) -> int:
-    from .sim.record import load_record
-    from .study import export, video
-
-    if args.csv is None and args.rerun is None and args.mp4 is None:
-        print("hvfc export: error: give --csv FILE, --rerun FILE.rrd, --mp4 FILE.mp4 or "
-              "several", file=sys.stderr)
-        return 2
-    if args.rerun is not None:  # the extra's absence, a bad file name: said before any work
-        export.import_rerun()
-        export.check_rerun_target(args.rerun, args.frame_stride)
-    if args.mp4 is not None:
-        video.import_av()
-        video.check_mp4_target(args.mp4, args.view, args.speed)
-    record = load_record(args.record)
-    summary: dict = {"record": str(record.folder), "partial": record.partial}
-    if args.csv is not None:
-        summary["csv"] = str(export.export_csv(record, args.csv))
-    if args.rerun is not None:
-        summary["rerun"] = export.export_rerun(record, args.rerun,
-                                               frame_stride=args.frame_stride)
-    if args.mp4 is not None:
-        summary["mp4"] = video.export_mp4(record, args.mp4, view=args.view, speed=args.speed)
-    print(json.dumps(summary))
-    return 0
 
 
 def _speed(key: str, value: float) -> float:
@@ -257,16 +103,6 @@ def _speed(key: str, value: float) -> float:
     from .study.video import SPEED_RANGE
 
     return number(key, value, *SPEED_RANGE)
-
-
-def _scenarios(_args: argparse.Namespace) -> int:
-    from .sim.scenario import shipped_scenarios
-
-    shipped = shipped_scenarios()
-    width = max(len(name) for name in shipped)
-    for name, (_path, description) in shipped.items():
-        print(f"{name:<{width}}  {description}")
-    return 0
 
 
 def _law(name: str) -> str:
@@ -338,7 +174,7 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--out", default=None, help="folder for metrics.json, log.npz, log.csv "
                                                "(default: none, no record written)")
     _robot_flags(r)
-    r.set_defaults(func=_run)
+    r.set_defaults(func=run_command)
     e = sub.add_parser("experiment", help="the paper's experiments: figures, metrics, a report",
                        description="case1: the ellipse with friction, HVFC and PVFC (Fig. 4); "
                                    "case2: a hand drags link 5 away and back (Fig. 5); "
@@ -356,7 +192,7 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--vision", choices=("render", "project"), default="render",
                    help="render: OpenCV on the rendered image (the default); project: the "
                         "exact projection (contact always uses project)")
-    e.set_defaults(func=_experiment)
+    e.set_defaults(func=experiment_command)
     w = sub.add_parser("sweep", help="run a sweep spec: many cases, each law, on N workers")
     w.add_argument("spec", help="a sweep spec TOML file, or a shipped one's name: "
                                 f"{SHIPPED_SWEEPS} (assets/sweeps/)")
@@ -372,7 +208,7 @@ def build_parser() -> argparse.ArgumentParser:
                         "local Ray started here)")
     w.add_argument("--resume", action="store_true",
                    help="skip the cases already in OUT/results.csv")
-    w.set_defaults(func=_sweep)
+    w.set_defaults(func=sweep_command)
     s = sub.add_parser("serve", help="start the browser teleoperation app")
     s.add_argument("--scenario", default=None,
                    help="a shipped scenario's name or a TOML file (default: default)")
@@ -385,7 +221,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--records", default="records", metavar="DIR",
                    help="where the page's record button writes records (default: records)")
     _robot_flags(s)
-    s.set_defaults(func=_serve)
+    s.set_defaults(func=serve_command)
     rp = sub.add_parser("replay", help="replay a record in the browser",
                         description="A record is a run's folder (hvfc run --out DIR, hvfc "
                                     "experiment, the page's record button): a time slider, "
@@ -396,7 +232,7 @@ def build_parser() -> argparse.ArgumentParser:
                     help="address to listen on (default: loopback only)")
     rp.add_argument("--port", type=_flag(_range(*PORT_RANGE), integer=True), default=8080,
                     help="port to listen on, 0 to 65535 (0: any free port)")
-    rp.set_defaults(func=_replay)
+    rp.set_defaults(func=replay_command)
     x = sub.add_parser("export", help="a record as CSV, a Rerun recording (.rrd) or a video")
     x.add_argument("record", help="a record's folder")
     x.add_argument("--csv", default=None, metavar="FILE",
@@ -415,9 +251,9 @@ def build_parser() -> argparse.ArgumentParser:
                         "3D viewpoint (default: camera)")
     x.add_argument("--speed", type=_flag(_speed), default=1.0,
                    help="--mp4: record seconds per video second, 0.05 to 20 (default 1)")
-    x.set_defaults(func=_export)
+    x.set_defaults(func=export_command)
     sc = sub.add_parser("scenarios", help="list the shipped scenarios")
-    sc.set_defaults(func=_scenarios)
+    sc.set_defaults(func=scenarios_command)
     return ap
 
 

@@ -20,7 +20,6 @@ MAX_MODULE_LINES = 400
 
 # path relative to the package (":function" for a function) -> why it is over its limit
 KNOWN = {
-    "cli.py": "the command line, under rework elsewhere",
     "sim/loop.py": "the loop, under rework elsewhere (its tick is being changed)",
     "sim/loop.py:tick": "the loop's tick, under rework elsewhere",
     "sim/scenario.py:scenario_from_dict": "the scenario's parser, one table after another; "
