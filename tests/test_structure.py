@@ -24,7 +24,6 @@ KNOWN = {
     "sim/loop.py:tick": "the loop's tick, under rework elsewhere",
     "sim/scenario.py:scenario_from_dict": "the scenario's parser, one table after another; "
                                           "not part of the controller's seam",
-    "sim/runner.py:_metrics": "the run's metrics, one line over; not part of the seam",
 }
 
 

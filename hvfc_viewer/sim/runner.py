@@ -89,45 +89,24 @@ def compute_metrics(loop: Loop, wall_s: float) -> dict:
 
 
 def _metrics(loop: Loop, wall_s: float) -> dict:
+    """The run's figures from its log, in metrics.json's order."""
     a = loop.log.arrays()
-    sc = loop.scenario
     t = a["t"]
-    after = t >= sc.metrics_start
+    after = t >= loop.scenario.metrics_start  # the ticks the figures judge
     if not after.any():
         after = np.ones_like(t, bool)
     final = t >= t[-1] - FINAL_WINDOW
     e_px = np.linalg.norm(a["p_true"] - a["p_d"], axis=1)
-    F_norm = np.linalg.norm(a["F_e_true"], axis=1)  # the true contact force, not the
-    e_f = np.abs(F_norm - loop.f_d)  # controller's noisy or filtered reading
-    touched = np.flatnonzero(a["contact"] > 0.5)
-    first = t[touched[0]] if touched.size else float("nan")
-    impact = (t >= first) & (t <= first + sc.force.f_d / sc.force.ramp + IMPACT_WINDOW)
-    e_fd, e_fd_filtered, since = force_errors_since_contact(a, loop.dt)
-    c = a["contact"][after] > 0.5
-    span = max(float(t[after][-1] - t[after][0]) + loop.dt, loop.dt)
-    n = np.array(sc.scene.surface.normal)
-    cam = loop.camera
-    width = max(cam.width, cam.height)
-    finite = bool(np.all(np.isfinite(a["tau"])) and np.all(np.isfinite(a["q"])))
+    n = np.array(loop.scenario.scene.surface.normal)
     zeta_n_min = np.min(np.abs(a["zeta"][after] @ n))
     unstable = loop.plant.unstable  # the physics failed (the plant froze): diverged
-    diverged = (not finite or unstable is not None or loop.guard.rejected > 0
-                or bool(np.nanmax(e_px[after]) > width / 2))
     return {
         "pixel_error_final_px": float(np.mean(e_px[final])),
         "pixel_error_rms_px": float(np.sqrt(np.mean(e_px[after] ** 2))),
         "pixel_error_max_px": float(np.max(e_px[after])),
-        "force_error_final_N": float(np.mean(e_f[final])),
-        "force_error_max_N": float(np.max(e_fd[since]) if since.any() else np.max(e_f)),
-        "force_error_max_filtered_N": float(np.max(e_fd_filtered[since]) if since.any()
-                                            else np.max(e_f)),
-        "force_max_N": float(np.max(F_norm)),
-        "impact_force_max_N": float(np.max(F_norm[impact])) if touched.size else 0.0,
-        "first_contact_t": float(first),
+        **_force_metrics(loop, a, final),
         "force_bound_N": float(loop.force_bound),
-        "contact_fraction": float(np.mean(a["contact"][after])),
-        "contact_losses_hz": float(np.count_nonzero(c[:-1] & ~c[1:])) / span,
-        "link_contact_fraction": float(np.mean(a["link_contact"][after])),
+        **_contact_metrics(loop, a, after),
         "tau_h_max_Nm": float(np.max(np.linalg.norm(a["tau_h"][after], axis=1))),
         "tau_max_Nm": float(np.max(np.abs(a["tau"]))),
         "tau_max_ratio": float(np.max(np.abs(a["tau"]) / np.abs(loop.guard.limits))),
@@ -141,7 +120,7 @@ def _metrics(loop: Loop, wall_s: float) -> dict:
         "tau_e_error_rms_Nm": float(np.sqrt(np.mean(np.sum(
             (a["tau_e"] - a["tau_e_true"]) ** 2, axis=1)))),
         "refused_commands": int(loop.guard.rejected),
-        "diverged": bool(diverged),
+        "diverged": _diverged(loop, a, e_px[after]),
         "simulation_unstable": unstable,  # None, or why and when (rig/plant.py)
         "real_time_factor": float(t[-1] + loop.dt) / wall_s if wall_s > 0 else float("inf"),
         "steps": int(loop.steps),
@@ -149,6 +128,51 @@ def _metrics(loop: Loop, wall_s: float) -> dict:
         "vision": loop.vision,
         "readout": loop.readout,
     }
+
+
+def _force_metrics(loop: Loop, a: dict, final: np.ndarray) -> dict:
+    """The contact force's figures: its error to f_d (over the last half second, its
+    largest since the first contact, raw and as an F/T driver sees it), its peak, the first
+    touch's peak and time. F_e is the true contact force, not the controller's noisy or
+    filtered reading."""
+    sc, t = loop.scenario, a["t"]
+    F_norm = np.linalg.norm(a["F_e_true"], axis=1)
+    e_f = np.abs(F_norm - loop.f_d)
+    touched = np.flatnonzero(a["contact"] > 0.5)
+    first = t[touched[0]] if touched.size else float("nan")
+    impact = (t >= first) & (t <= first + sc.force.f_d / sc.force.ramp + IMPACT_WINDOW)
+    e_fd, e_fd_filtered, since = force_errors_since_contact(a, loop.dt)
+    return {
+        "force_error_final_N": float(np.mean(e_f[final])),
+        "force_error_max_N": float(np.max(e_fd[since]) if since.any() else np.max(e_f)),
+        "force_error_max_filtered_N": float(np.max(e_fd_filtered[since]) if since.any()
+                                            else np.max(e_f)),
+        "force_max_N": float(np.max(F_norm)),
+        "impact_force_max_N": float(np.max(F_norm[impact])) if touched.size else 0.0,
+        "first_contact_t": float(first),
+    }
+
+
+def _contact_metrics(loop: Loop, a: dict, after: np.ndarray) -> dict:
+    """The marker's contact over the judged ticks: the fraction in contact, its losses a
+    second, and the fraction with another part of the robot touching the world."""
+    t = a["t"]
+    c = a["contact"][after] > 0.5
+    span = max(float(t[after][-1] - t[after][0]) + loop.dt, loop.dt)
+    return {
+        "contact_fraction": float(np.mean(a["contact"][after])),
+        "contact_losses_hz": float(np.count_nonzero(c[:-1] & ~c[1:])) / span,
+        "link_contact_fraction": float(np.mean(a["link_contact"][after])),
+    }
+
+
+def _diverged(loop: Loop, a: dict, e_px_judged: np.ndarray) -> bool:
+    """A non-finite command or posture, an unstable plant, a refused command, or the tip
+    more than half the image away from its target."""
+    cam = loop.camera
+    finite = bool(np.all(np.isfinite(a["tau"])) and np.all(np.isfinite(a["q"])))
+    return bool(not finite or loop.plant.unstable is not None or loop.guard.rejected > 0
+                or bool(np.nanmax(e_px_judged) > max(cam.width, cam.height) / 2))
 
 
 def run(scenario: Scenario, vision: str = "render", law: str | None = None,
