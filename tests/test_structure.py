@@ -22,8 +22,6 @@ MAX_MODULE_LINES = 400
 KNOWN = {
     "sim/loop.py": "the loop, under rework elsewhere (its tick is being changed)",
     "sim/loop.py:tick": "the loop's tick, under rework elsewhere",
-    "sim/scenario.py:scenario_from_dict": "the scenario's parser, one table after another; "
-                                          "not part of the controller's seam",
 }
 
 

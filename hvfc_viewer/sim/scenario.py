@@ -250,6 +250,7 @@ def _devices(t: dict) -> DeviceConfig:
 
 
 def scenario_from_dict(doc: dict) -> Scenario:
+    """A scenario file's table as a Scenario: its keys, then each table checked in turn."""
     _check_keys("the scenario", doc, _TOP + tuple(_TABLES))
     t = {name: dict(_check_keys(f"[{name}]", doc.get(name, {}), keys))
          for name, keys in _TABLES.items() if name not in _ARRAYS}
@@ -260,15 +261,40 @@ def scenario_from_dict(doc: dict) -> Scenario:
                         joint_friction=t["robot"].get("joint_friction", "none"),
                         surface=SurfaceConfig(**t["surface"]), camera=CameraConfig(**t["camera"]),
                         payload_kg=model.get("payload_kg", 0.0))
-    c = dict(t["controller"])
+    law, q_d, hold, extended, gains = _controller(t["controller"])
+    force = _force(t["force"])
+    target = _target(t["target"], scene.camera)
+    dists = tuple(_disturbance(f"disturbance[{i}]", dd)
+                  for i, dd in enumerate(arrays["disturbance"]))
+    safety = SafetyConfig(**t["safety"])
+    safety.check_set_point(force.f_d)
+    return Scenario(
+        duration=run_duration("duration", doc.get("duration", 10.0)),
+        scene=scene, law=law, gains=gains,
+        q_d_deg=vector("controller.q_d_deg", q_d, 7) if q_d is not None else None,
+        force=force, target=target, disturbances=dists,
+        metrics_start=number("metrics.start", t["metrics"].get("start", 3.0), 0.0),
+        seed=number("seed", doc.get("seed", 0), 0, 2**31, integer=True),
+        hold_stiffness=hold, extended=extended, safety=safety, sensors=SensorConfig(**t["sensors"]),
+        mass_scale=number("model.mass_scale", model.get("mass_scale", 1.0), 0.5, 2.0),
+        occlusions=parse_occlusions(arrays["occlusion"]),
+        surface_motions=parse_surface_motions(arrays["surface_motion"]),
+        devices=devices, doc=copy.deepcopy(doc))
+
+
+def _controller(c: dict) -> tuple[str, list | None, float, ExtendedGains, Gains]:
+    """[controller] (its keys popped from `c`): law, q_d_deg (checked later), K_hold, gains."""
     law = _law(c.pop("law", "hvfc"))
     q_d = c.pop("q_d_deg", None)
     hold = number("controller.K_hold", c.pop("K_hold", 300.0), 0.0, 5000.0, lo_open=True)
     extended = ExtendedGains(**{k: c.pop(k) for k in ExtendedGains.__dataclass_fields__
                                 if k in c})
-    gains = Gains.make(**{k: c.get(k, PAPER_GAINS[k]) for k in PAPER_GAINS})
+    return law, q_d, hold, extended, Gains.make(**{k: c.get(k, PAPER_GAINS[k])
+                                                   for k in PAPER_GAINS})
 
-    f = t["force"]
+
+def _force(f: dict) -> ForceConfig:
+    """[force]; a direction vector is made a unit vector."""
     direction = f.get("direction", "measured")
     if isinstance(direction, str):
         if direction not in ("measured", "control"):
@@ -281,16 +307,17 @@ def scenario_from_dict(doc: dict) -> Scenario:
             raise ConfigError("force.direction: must not be the zero vector")
         d /= np.abs(d).max()  # (first: the norm of [1e200, 1e200, 0] overflows)
         direction = tuple(float(x) for x in d / np.linalg.norm(d))
-    force = ForceConfig(
-        f_d=force_set_point("force.f_d", f.get("f_d", 8.0)),
-        direction=direction,
+    return ForceConfig(
+        f_d=force_set_point("force.f_d", f.get("f_d", 8.0)), direction=direction,
         approach_speed=number("force.approach_speed", f.get("approach_speed", 0.03), 0.0, 1.0,
                               lo_open=True),
         ramp=number("force.ramp", f.get("ramp", 20.0), 0.0, 1e5, lo_open=True),
         contact_threshold=number("force.contact_threshold", f.get("contact_threshold", 1.0),
                                  0.0, 50.0, lo_open=True))
 
-    g = t["target"]
+
+def _target(g: dict, cam: CameraConfig) -> TargetConfig:
+    """[target]: a pixel or an ellipse (p1 and p2), its pixels inside `cam`'s image."""
     p1, p2 = g.get("ellipse_p1"), g.get("ellipse_p2")
     if (p1 is None) != (p2 is None):
         raise ConfigError("target: give both ellipse_p1 and ellipse_p2, or neither")
@@ -308,44 +335,28 @@ def scenario_from_dict(doc: dict) -> Scenario:
         start=number("target.start", g.get("start", 0.0), 0.0))
     for name in ("pixel", "ellipse_p1", "ellipse_p2"):
         px = getattr(target, name)
-        cam = scene.camera
         if px is not None and not (0 <= px[0] <= cam.width - 1 and 0 <= px[1] <= cam.height - 1):
             raise ConfigError(f"target.{name}: {list(px)} is outside the "
                               f"{cam.width}x{cam.height} image")
+    return target
 
-    dists = []
-    for i, dd in enumerate(arrays["disturbance"]):
-        where = f"disturbance[{i}]"
-        start = number(f"{where}.start", dd.get("start", 4.0), 0.0)
-        stop = number(f"{where}.stop", dd.get("stop", 7.0), 0.0)
-        if stop <= start:
-            raise ConfigError(f"{where}.stop: must be after start ({start}), got {stop}")
-        profile = dd.get("profile", "constant")
-        if profile not in DISTURBANCE_PROFILES:
-            raise ConfigError(f"{where}.profile: expected one of {DISTURBANCE_PROFILES}, "
-                              f"got {profile!r}")
-        force_ = vector(f"{where}.force", dd.get("force", (0.0, 0.0, 0.0)), 3)
-        if math.hypot(*force_) > DISTURBANCE_MAX_N:
-            raise ConfigError(f"{where}.force: at most {DISTURBANCE_MAX_N:g} N (a person's "
-                              f"push), got {math.hypot(*force_):.4g} N")
-        dists.append(Disturbance(
-            link=number(f"{where}.link", dd.get("link", 5), 1, 7, integer=True),
-            force=force_, start=start, stop=stop, profile=profile))
-    safety = SafetyConfig(**t["safety"])
-    safety.check_set_point(force.f_d)
 
-    return Scenario(
-        duration=run_duration("duration", doc.get("duration", 10.0)),
-        scene=scene, law=law, gains=gains,
-        q_d_deg=vector("controller.q_d_deg", q_d, 7) if q_d is not None else None,
-        force=force, target=target, disturbances=tuple(dists),
-        metrics_start=number("metrics.start", t["metrics"].get("start", 3.0), 0.0),
-        seed=number("seed", doc.get("seed", 0), 0, 2**31, integer=True),
-        hold_stiffness=hold, extended=extended, safety=safety, sensors=SensorConfig(**t["sensors"]),
-        mass_scale=number("model.mass_scale", model.get("mass_scale", 1.0), 0.5, 2.0),
-        occlusions=parse_occlusions(arrays["occlusion"]),
-        surface_motions=parse_surface_motions(arrays["surface_motion"]),
-        devices=devices, doc=copy.deepcopy(doc))
+def _disturbance(where: str, dd: dict) -> Disturbance:
+    """One [[disturbance]] table (`where`: its name in a message): a push on a link."""
+    start = number(f"{where}.start", dd.get("start", 4.0), 0.0)
+    stop = number(f"{where}.stop", dd.get("stop", 7.0), 0.0)
+    if stop <= start:
+        raise ConfigError(f"{where}.stop: must be after start ({start}), got {stop}")
+    profile = dd.get("profile", "constant")
+    if profile not in DISTURBANCE_PROFILES:
+        raise ConfigError(f"{where}.profile: expected one of {DISTURBANCE_PROFILES}, "
+                          f"got {profile!r}")
+    force_ = vector(f"{where}.force", dd.get("force", (0.0, 0.0, 0.0)), 3)
+    if math.hypot(*force_) > DISTURBANCE_MAX_N:
+        raise ConfigError(f"{where}.force: at most {DISTURBANCE_MAX_N:g} N (a person's "
+                          f"push), got {math.hypot(*force_):.4g} N")
+    return Disturbance(link=number(f"{where}.link", dd.get("link", 5), 1, 7, integer=True),
+                       force=force_, start=start, stop=stop, profile=profile)
 
 
 def shipped_scenarios() -> dict[str, tuple[pathlib.Path, str]]:
