@@ -47,7 +47,7 @@ def run_command(args: argparse.Namespace) -> int:
 def experiment_command(args: argparse.Namespace) -> int:
     import pathlib
 
-    from .study import case1_map, contact, experiments, figures, report
+    from .study import contact, experiments, figures, map_report, report
 
     out = pathlib.Path(args.out or ("experiments" if args.case == "all"
                                     else f"experiments/{args.case}"))
@@ -61,7 +61,7 @@ def experiment_command(args: argparse.Namespace) -> int:
             summary = {"metrics": str(out / "metrics.json"), "figure": str(result.figure),
                        **result.metrics}
         elif args.case == "case1-map":
-            result = case1_map.run_map(out, args.duration)
+            result = map_report.run_map(out, args.duration)
             summary = {"map": str(out / "map.md"), "figure": str(result.figure),
                        "readings_not_yet_available": result.missing}
         elif args.case == "contact":

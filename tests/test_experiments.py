@@ -15,7 +15,7 @@ from matplotlib import image as mpimg
 from hvfc_viewer.errors import ConfigError
 from hvfc_viewer.rig import world
 from hvfc_viewer.sim.scenario import scenario_from_dict
-from hvfc_viewer.study import contact, experiments, report, signals
+from hvfc_viewer.study import contact, experiments, map_report, report, signals
 
 
 @pytest.fixture(scope="module")
@@ -417,7 +417,7 @@ def test_the_case1_map_runs_each_law_and_draws_its_figure(tmp_path):
                     '"camera.look_at" = [0.55, 0.15, 0.28]\n[grid]\n'
                     '"force.direction" = ["measured"]\n'
                     '"camera.position" = [[1.4328, 0.6146, 0.3498], [1.2279, 0.5068, 0.9228]]\n')
-    r = cm.run_map(tmp_path / "out", paths=[spec], progress=False)
+    r = map_report.run_map(tmp_path / "out", paths=[spec], progress=False)
     run = [c for c in r.cameras if c.status == "run"]
     assert len(run) == 1 and sum(c.status == "refused" for c in r.cameras) == 1
     cam = run[0]
@@ -431,7 +431,7 @@ def test_the_case1_map_runs_each_law_and_draws_its_figure(tmp_path):
     assert_picture(r.figure, 800 * len({c.reading for c in r.cameras}), 1200)  # a column each
     text = (tmp_path / "out" / "map.md").read_text()
     assert "refused" in text and "40.0 deg" in text
-    again = cm.run_map(tmp_path / "out", paths=[spec], progress=False)  # resumed: nothing
+    again = map_report.run_map(tmp_path / "out", paths=[spec], progress=False)  # resumed: nothing
     (same,) = [c for c in again.cameras if c.status == "run"]
     assert num(same.rows["hvfc"], "pixel_error_rms_px") == \
         num(cam.rows["hvfc"], "pixel_error_rms_px")

@@ -276,13 +276,11 @@ class MapResult:
     wall_s: float
 
 
-def run_map(out: str | pathlib.Path, duration: float | None = None, workers: int = 2,
-            engine: str = "process", address: str | None = None,
-            progress: bool = True, paths=None) -> MapResult:
+def run_map_sweeps(out: str | pathlib.Path, duration: float | None = None, workers: int = 2,
+                   engine: str = "process", address: str | None = None,
+                   progress: bool = True, paths=None) -> MapResult:
     """Run the map's sweeps (`paths`: spec files, default MAP_SPECS) into OUT/<spec>/
-    (resuming what is there), then write OUT/case1_map.png, OUT/map.md and OUT/map.json."""
-    from .map_report import write_map
-
+    (resuming what is there); `map_report.run_map` writes the map of them."""
     out = pathlib.Path(out)
     specs, missing = map_specs(duration, paths)
     t0 = time.perf_counter()
@@ -293,6 +291,4 @@ def run_map(out: str | pathlib.Path, duration: float | None = None, workers: int
                               run=run_map_case)
         rows[spec.path.stem] = res.rows
     cams = collect(specs, rows, missing)
-    result = MapResult(cams, missing, None, out, time.perf_counter() - t0)
-    result.figure = write_map(result)
-    return result
+    return MapResult(cams, missing, None, out, time.perf_counter() - t0)

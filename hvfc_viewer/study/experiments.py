@@ -55,6 +55,7 @@ from ..rig.plant import Plant
 from ..sim.runner import run as run_scenario
 from ..sim.scenario import Disturbance, Scenario, load_scenario
 from . import signals
+from .signals import SETTLED_WINDOW_S
 from .snapshots import Snapshots, View, camera_frame
 
 CASE1_SCENARIO = "case1_ellipse"
@@ -66,7 +67,6 @@ CASE2_HAND = Disturbance(link=5, force=(0.0, 13.0, 0.0), start=7.0, stop=10.0, p
 CASE2_AFTER_S = 3.0  # [s] the run goes on this long after the hand lets go
 SETTLED_PX = 0.5  # [px] the regulation has settled: the pixel error below this ...
 SETTLED_N = 0.1  # [N] ... and ||F_e|| within this of f_d
-SETTLED_WINDOW_S = 0.5  # [s] the settled values: means over this long before the push
 SETTLING_RUN_S = 30.0  # [s] the run without the hand that measures the settling
 CASE2_FORCE_DIRECTION = (0.0, 0.0, -1.0)  # F_d = f_d (0, 0, -1): the tool pushes down
 VISION_MODES = ("render", "project")

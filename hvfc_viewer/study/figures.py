@@ -13,7 +13,7 @@ import numpy as np
 from matplotlib.figure import Figure
 
 from . import signals
-from .experiments import SETTLED_WINDOW_S
+from .signals import SETTLED_WINDOW_S
 
 DPI = 100
 LAW_COLOURS = {"hvfc": "tab:blue", "pvfc": "tab:red"}

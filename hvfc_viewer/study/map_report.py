@@ -21,8 +21,7 @@ from matplotlib.patches import Patch
 
 from . import case1_map as cm
 from .figures import PAPER_FORCE_BOUND_N
-from .report import cell
-from .sweep_figures import num, was_run
+from .sweep_figures import cell, num, was_run
 
 LAW_STYLE = {"hvfc": ("tab:blue", "o", "HVFC"), "pvfc": ("tab:red", "s", "PVFC"),
              "extended": ("tab:green", "^", "extended")}
@@ -270,3 +269,12 @@ def write_map(result) -> pathlib.Path:
          "cameras": [camera_record(c) for c in result.cameras]}, indent=1, default=str)
         + "\n")
     return figure
+
+
+def run_map(out, duration: float | None = None, workers: int = 2, engine: str = "process",
+            address: str | None = None, progress: bool = True, paths=None) -> cm.MapResult:
+    """`hvfc experiment case1-map`: the map's sweeps (`case1_map.run_map_sweeps`, resumed),
+    then OUT/case1_map.png, OUT/map.md and OUT/map.json."""
+    result = cm.run_map_sweeps(out, duration, workers, engine, address, progress, paths)
+    result.figure = write_map(result)
+    return result

@@ -24,6 +24,7 @@ from .figures import (
     contact_figure,
 )
 from .signals import FT_LOWPASS_HZ
+from .sweep_figures import cell
 
 
 @dataclass(frozen=True)
@@ -78,11 +79,6 @@ def bounds(case1: dict, case2: dict) -> list[Bound]:
               f"< {PAPER_TAU_H_BOUND_NM:g} Nm", f"{case2['tau_h_max_Nm']:.2f} Nm",
               case2["tau_h_max_Nm"] < PAPER_TAU_H_BOUND_NM),
     ]
-
-
-def cell(text: str) -> str:
-    """`text` for a Markdown table cell (its pipes escaped: ||F_e|| stays one cell)."""
-    return str(text).replace("|", "\\|")
 
 
 def bounds_markdown(rows: list[Bound]) -> str:
@@ -192,7 +188,7 @@ def run_all(out: str | pathlib.Path, vision: str = "render", duration: float | N
     Case 1 run on the rig before its fix (unless `study` is False), the Case 1 map (unless
     `case1_map` is False; `map_paths`: its spec files, `case1_map.run_map`), and
     OUT/report.md."""
-    from . import case1_map as cmap
+    from . import map_report as cmap
     from .progress import StageBar
 
     out = pathlib.Path(out)

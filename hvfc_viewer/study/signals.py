@@ -11,6 +11,8 @@ import numpy as np
 
 from ..rig.sensors import LowPass, butterworth2
 
+SETTLED_WINDOW_S = 0.5  # [s] the settled values: means over this long before the push
+
 FT_LOWPASS_HZ = 100.0  # [Hz] the cut-off of the F/T driver's low-pass (`lowpass`)
 
 
