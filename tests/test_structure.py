@@ -19,10 +19,7 @@ MAX_PARAMETERS = 12
 MAX_MODULE_LINES = 400
 
 # path relative to the package (":function" for a function) -> why it is over its limit
-KNOWN = {
-    "sim/loop.py": "the loop, under rework elsewhere (its tick is being changed)",
-    "sim/loop.py:tick": "the loop's tick, under rework elsewhere",
-}
+KNOWN: dict[str, str] = {}
 
 
 def parameters(node: ast.FunctionDef | ast.AsyncFunctionDef) -> int:

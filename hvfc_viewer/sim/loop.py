@@ -56,6 +56,12 @@ _STILL = np.zeros(2)  # [px/s] a fixed target's velocity
                         "surface_offset", "link_contact"))
 
 
+def _controller_setting(name: str) -> property:
+    """The loop's face of the controller's setting `name`: read and set on the controller."""
+    return property(lambda self: getattr(self.controller, name),
+                    lambda self, value: setattr(self.controller, name, value))
+
+
 class Loop:
     """The tick, the references, and the command/snapshot pair, over its parts: the plant,
     the controller's model, the sensing, the controller, the run's log."""
@@ -118,29 +124,9 @@ class Loop:
     frames = property(lambda self: self.runlog.frames)
     recording = property(lambda self: self.runlog.recording)
 
-    @property
-    def law_name(self) -> str:
-        return self.controller.law_name
-
-    @law_name.setter
-    def law_name(self, name: str) -> None:
-        self.controller.law_name = name
-
-    @property
-    def gains(self):
-        return self.controller.gains
-
-    @gains.setter
-    def gains(self, gains) -> None:
-        self.controller.gains = gains
-
-    @property
-    def f_d(self) -> float:
-        return self.controller.f_d
-
-    @f_d.setter
-    def f_d(self, value: float) -> None:
-        self.controller.f_d = value
+    law_name = _controller_setting("law_name")
+    gains = _controller_setting("gains")
+    f_d = _controller_setting("f_d")
 
     def note(self, kind: str, **data) -> None:
         """An event for the record (kept only while logging)."""
@@ -283,6 +269,7 @@ class Loop:
 
     # -- the tick ------------------------------------------------------------------------
     def tick(self) -> None:
+        """One control period: the queued commands, read, sense, the law, write, the row."""
         if self._commands:
             self.apply_commands()
         if self.robot_error is not None:
@@ -324,25 +311,8 @@ class Loop:
         row = log.next_row() if log is not None else self._row
         tau = controller.step(t, terms, q, dq, p, seen, F_e, tau_e, p_d, dp_d, row)
         self.compute.add(time.perf_counter() - began, time.thread_time() - began_cpu)
-        failed = None
-        try:
-            if self.dry_run:
-                arm.hold()  # (a dry run's hold sends nothing: the robot holds itself)
-            else:
-                arm.write(tau)
-        except DeviceError as exc:
-            failed = str(exc)
-        if self.simulated:
-            if plant.unstable is not None and controller.stop_unstable():
-                self._stopped_seen = True  # the plant froze: never a silent reset
-                self.note("safe_stop", reason=self.safety_reason, detail=plant.unstable)
-            row[_CONTACT] = plant.in_contact()
-            row[_LINK_CONTACT] = plant.link_contact()
-            row[_SURFACE] = plant.surface_offset() if sc.surface_motions else 0.0
-        else:  # a real robot: no truth of contact; the page's view of its posture
-            self.rig.after_write()
-            row[_CONTACT] = row[_LINK_CONTACT] = np.nan
-            row[_SURFACE] = 0.0
+        failed = self._write(tau)
+        self._after_write(row)
         row[_T] = t
         row[_P_MEAS] = p_meas if p_meas is not None else np.nan
         row[_P_TRUE] = p_true
@@ -355,6 +325,33 @@ class Loop:
         if controller.stopped and not self._stopped_seen:
             self._stopped_seen = True
             self.note("safe_stop", reason=self.safety_reason)
+
+    def _write(self, tau: np.ndarray) -> str | None:
+        """Command tau (a dry run: hold); the robot's error, if it raised one (else None)."""
+        try:
+            if self.dry_run:
+                self.arm.hold()  # (a dry run's hold sends nothing: the robot holds itself)
+            else:
+                self.arm.write(tau)
+        except DeviceError as exc:
+            return str(exc)
+        return None
+
+    def _after_write(self, row: np.ndarray) -> None:
+        """The plant after the command: a safe stop if its physics failed, and the row's
+        truth of contact and of the surface's offset; a real robot: the rig follows it."""
+        if self.simulated:
+            plant = self.plant
+            if plant.unstable is not None and self.controller.stop_unstable():
+                self._stopped_seen = True  # the plant froze: never a silent reset
+                self.note("safe_stop", reason=self.safety_reason, detail=plant.unstable)
+            row[_CONTACT] = plant.in_contact()
+            row[_LINK_CONTACT] = plant.link_contact()
+            row[_SURFACE] = plant.surface_offset() if self.scenario.surface_motions else 0.0
+        else:  # a real robot: no truth of contact; the page's view of its posture
+            self.rig.after_write()
+            row[_CONTACT] = row[_LINK_CONTACT] = np.nan
+            row[_SURFACE] = 0.0
 
     def snapshot(self) -> Snapshot | None:
         """A summary of the last tick (built on demand, so the 1 kHz tick stays lean)."""
