@@ -21,7 +21,7 @@ from matplotlib.patches import Patch
 
 from . import case1_map as cm
 from .figures import PAPER_FORCE_BOUND_N
-from .sweep_figures import cell, num, was_run
+from .sweep_figures import num, was_run
 
 LAW_STYLE = {"hvfc": ("tab:blue", "o", "HVFC"), "pvfc": ("tab:red", "s", "PVFC"),
              "extended": ("tab:green", "^", "extended")}
@@ -33,6 +33,11 @@ PANELS = (("pixel_error_rms_px", "RMS pixel error from 5 s [px]"),
            "force-norm error from the first contact [N]\n(max, 100 Hz low-pass)"),
           ("force_error_max_wiping_filtered_N",
            "force-norm error over the wiping [N]\n(max, 100 Hz low-pass)"))
+
+
+def cell(text: str) -> str:
+    """`text` for a Markdown table cell (its pipes escaped: ||F_e|| stays one cell)."""
+    return str(text).replace("|", "\\|")
 
 
 def _by_reading(cams, reading):

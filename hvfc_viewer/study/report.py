@@ -23,8 +23,8 @@ from .figures import (
     PAPER_TAU_H_BOUND_NM,
     contact_figure,
 )
+from .map_report import cell
 from .signals import FT_LOWPASS_HZ
-from .sweep_figures import cell
 
 
 @dataclass(frozen=True)

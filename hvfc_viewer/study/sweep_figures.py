@@ -394,8 +394,3 @@ def write_summary(spec: SweepSpec, rows: list[dict], out: pathlib.Path,
     if figures:
         lines += ["", "## Figures", ""] + [f"![{p.stem}]({p.name})" for p in figures]
     (out / "summary.md").write_text("\n".join(lines) + "\n")
-
-
-def cell(text: str) -> str:
-    """`text` for a Markdown table cell (its pipes escaped: ||F_e|| stays one cell)."""
-    return str(text).replace("|", "\\|")
