@@ -181,3 +181,18 @@ class FrankaSimProcess:
     def __exit__(self, *exc) -> None:
         self.stop()
         pathlib.Path(self._log.name).unlink(missing_ok=True)
+
+
+def franka_sim_python() -> pathlib.Path:
+    """franka-sim's venv's python for a test: made if need be; without pylibfranka or
+    franka-sim a skip saying why, under CI=true a failure (CI installs both)."""
+    import pytest
+    from conftest import IN_CI, require_extra
+
+    require_extra("pylibfranka", "franka")
+    try:
+        return ensure_venv()
+    except FrankaSimUnavailableError as exc:
+        if IN_CI:
+            pytest.fail(f"CI=true but franka-sim cannot be installed: {exc}")
+        pytest.skip(f"franka-sim cannot be installed here: {exc}")

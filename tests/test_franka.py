@@ -12,8 +12,7 @@ import time
 import numpy as np
 import pinocchio as pin
 import pytest
-from conftest import IN_CI, require_extra
-from franka_sim import FrankaSimProcess, FrankaSimUnavailableError, ensure_venv, free_loopback_host
+from franka_sim import FrankaSimProcess, franka_sim_python, free_loopback_host
 
 from hvfc_viewer.rig.device import DeviceError, DeviceLostError, Robot
 from hvfc_viewer.rig.robot import TORQUE_LIMITS, TORQUE_RATE_LIMIT
@@ -31,13 +30,7 @@ SETTLED_ERROR = 1e-3  # [rad] measured below 1e-5: the robot carries its own wei
 
 @pytest.fixture(scope="module")
 def sim_python():
-    require_extra("pylibfranka", "franka")
-    try:
-        return ensure_venv()
-    except FrankaSimUnavailableError as exc:
-        if IN_CI:
-            pytest.fail(f"CI=true but franka-sim cannot be installed: {exc}")
-        pytest.skip(f"franka-sim cannot be installed here: {exc}")
+    return franka_sim_python()
 
 
 @pytest.fixture(scope="module")

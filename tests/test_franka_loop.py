@@ -16,8 +16,8 @@ import sys
 import numpy as np
 import pinocchio as pin
 import pytest
-from conftest import IN_CI, measure_slowness, require_extra, scaled, wait_until
-from franka_sim import FrankaSimProcess, FrankaSimUnavailableError, ensure_venv, free_loopback_host
+from conftest import measure_slowness, scaled, wait_until
+from franka_sim import FrankaSimProcess, franka_sim_python, free_loopback_host
 
 from hvfc_viewer.rig.backend import open_franka
 from hvfc_viewer.rig.robot import LWA, TORQUE_LIMITS, TORQUE_RATE_LIMIT, PandaModel
@@ -42,13 +42,7 @@ _ABORT = re.compile(r"abort|reflex|violation|lost command", re.IGNORECASE)
 
 @pytest.fixture(scope="module")
 def sim_python():
-    require_extra("pylibfranka", "franka")
-    try:
-        return ensure_venv()
-    except FrankaSimUnavailableError as exc:
-        if IN_CI:
-            pytest.fail(f"CI=true but franka-sim cannot be installed: {exc}")
-        pytest.skip(f"franka-sim cannot be installed here: {exc}")
+    return franka_sim_python()
 
 
 class RecordingRobot:

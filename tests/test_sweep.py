@@ -277,8 +277,9 @@ def test_success_needs_both_bounds_no_divergence_and_no_safety_stop():
     assert not succeeded({**ok, "force_error_final_N": 0.3})
     assert not succeeded({**ok, "diverged": True})
     assert not succeeded({**ok, "pixel_error_final_px": float("nan")})
-    assert [c for c in ("real_time_factor", "wall_s", "cpu_s", "steps", "force_error_final_N")
-            if is_timing_column(c)] == ["real_time_factor", "wall_s", "cpu_s"]
+    assert [c for c in ("real_time_factor", "wall_s", "cpu_s", "compute_p99_ms", "steps",
+                        "force_error_final_N", "safety.trip_ms")
+            if is_timing_column(c)] == ["real_time_factor", "wall_s", "cpu_s", "compute_p99_ms"]
 
 
 def test_progress_line_counts_and_estimates_the_time_left(monkeypatch):

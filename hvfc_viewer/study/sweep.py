@@ -33,8 +33,9 @@ RESULTS = "results.csv"
 
 def is_timing_column(name: str) -> bool:
     """Columns that measure the machine, not the run: they differ between two runs of the
-    same spec (`real_time_factor` and every name ending in `_s`)."""
-    return name == "real_time_factor" or name.endswith("_s")
+    same spec (`real_time_factor`, the loop's compute per tick `compute_*`, and every name
+    ending in `_s`)."""
+    return name == "real_time_factor" or name.startswith("compute_") or name.endswith("_s")
 
 
 def case_sight(case: Case) -> dict:
