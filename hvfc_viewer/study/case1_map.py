@@ -42,7 +42,7 @@ from ..errors import ConfigError
 from . import signals, sweep
 from .figures import PAPER_FORCE_BOUND_N, PAPER_MUCH_CLOSER
 from .sweep_figures import num, was_run
-from .sweep_spec import SWEEPS_DIR, SweepSpec, spec_from_raw, succeeded
+from .sweep_spec import SWEEPS_DIR, SweepSpec, spec_from_raw
 
 MAP_SPECS = ("case1_map", "case1_map_shipped")  # assets/sweeps/: the cameras, the shipped one
 READING_KEY = "force.direction"
@@ -147,36 +147,30 @@ def damping_bias(log: dict, robot, K_v, k_f: float, start: float) -> dict:
 def run_map_case(case_spec: dict) -> dict:
     """One (case, law) of the map, headless: `sweep.run_case`'s row plus `map_metrics`
     (the run's log is read in the worker, never written)."""
+    return sweep.case_result(case_spec, _map_run)
+
+
+def _map_run(case_spec: dict) -> dict:
+    """The run's metrics, its map metrics and the damping's bias along zeta."""
     from ..sim.loop import Loop
     from ..sim.runner import compute_metrics
     from ..sim.scenario import scenario_from_dict
 
-    t0, cpu0 = time.perf_counter(), time.process_time()
-    row = sweep.case_row(case_spec)
+    sc = scenario_from_dict(case_spec["doc"])
+    loop = Loop.from_scenario(sc, vision=case_spec["vision"], law=case_spec["law"])
     try:
-        sc = scenario_from_dict(case_spec["doc"])
-        loop = Loop.from_scenario(sc, vision=case_spec["vision"], law=case_spec["law"])
-        try:
-            steps = int(round(sc.duration / loop.dt))
-            t_ticks = time.perf_counter()
-            for _ in range(steps):
-                loop.tick()
-            metrics = compute_metrics(loop, time.perf_counter() - t_ticks)
-            log = loop.log.arrays()
-        finally:
-            loop.plant.close()
-        metrics.pop("law")  # the row's own
-        row.update(metrics)
-        row.update(map_metrics(log, sc.metrics_start))
-        gains = loop.gains
-        row.update(damping_bias(log, loop.robot, gains.K_v, gains.k_f,
-                                row["wiping_start_s"]))
-        row.update(success=succeeded(metrics), refused="", error="")
-    except Exception as exc:  # noqa: BLE001  a run that raises is a result, not the end
-        row.update(success=False, refused="", error=f"{type(exc).__name__}: {exc}")
-    row["wall_s"] = time.perf_counter() - t0
-    row["cpu_s"] = time.process_time() - cpu0
-    return row
+        t_ticks = time.perf_counter()
+        for _ in range(int(round(sc.duration / loop.dt))):
+            loop.tick()
+        metrics = compute_metrics(loop, time.perf_counter() - t_ticks)
+        log = loop.log.arrays()
+    finally:
+        loop.plant.close()
+    metrics.update(map_metrics(log, sc.metrics_start))
+    gains = loop.gains
+    metrics.update(damping_bias(log, loop.robot, gains.K_v, gains.k_f,
+                                metrics["wiping_start_s"]))
+    return metrics
 
 
 # -- the map ------------------------------------------------------------------------------

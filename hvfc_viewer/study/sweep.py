@@ -80,12 +80,19 @@ def run_case(case_spec: dict) -> dict:
     from ..sim.runner import run
     from ..sim.scenario import scenario_from_dict
 
+    return case_result(case_spec, lambda spec: run(scenario_from_dict(spec["doc"]),
+                                                   vision=spec["vision"], law=spec["law"]))
+
+
+def case_result(case_spec: dict, measure: Callable[[dict], dict]) -> dict:
+    """The row of one (case, law): `case_row`, then the metrics `measure(case_spec)` gives
+    (its "law" is the row's own) and success; a run that raises is a row with its error,
+    and the sweep goes on; wall_s and cpu_s [s] the worker's time, set-up included."""
     t0, cpu0 = time.perf_counter(), time.process_time()
     row = case_row(case_spec)
     try:
-        metrics = run(scenario_from_dict(case_spec["doc"]), vision=case_spec["vision"],
-                      law=case_spec["law"])
-        metrics.pop("law")  # the row's own
+        metrics = measure(case_spec)
+        metrics.pop("law", None)
         row.update(metrics)
         row.update(success=succeeded(metrics), refused="", error="")
     except Exception as exc:  # noqa: BLE001  a run that raises is a result, not the end
