@@ -77,7 +77,7 @@ def test_hold_a_posture_and_a_step_within_the_limits(server, gravity):
     (a 60 N m step: the rate limit ramps it): no reflex, every command within the torque
     and rate limits, the posture settled within SETTLED_ERROR."""
     ticks, step_at = 5000, 1000
-    sent, compute, errors, times = [], [], [], []
+    sent, references, compute, errors, times = [], [], [], [], []
     with make_robot(server.host, gravity) as robot:
         q_start = robot.read().q
         robot.hold()
@@ -90,13 +90,15 @@ def test_hold_a_posture_and_a_step_within_the_limits(server, gravity):
             compute.append(time.perf_counter() - began)
             robot.write(tau)
             sent.append(robot.sent.copy())
+            references.append(robot.reference.copy())
             errors.append(np.abs(target - state.q).max())
             times.append(state.t)
         wall = time.perf_counter() - wall
         assert robot.error is None
         missed = robot.missed_deadlines
     sent = np.array(sent)
-    rate = np.abs(np.diff(sent, axis=0)).max() / robot.dt
+    # each command within one tick's rate of the robot's own last desired torque
+    rate = np.abs(sent - np.array(references)).max() / robot.dt
     assert rate <= TORQUE_RATE_LIMIT
     assert np.all(np.abs(sent) <= TORQUE_LIMITS)
     assert rate > 0.99 * TORQUE_RATE_LIMIT  # the step was ramped at the limit

@@ -47,10 +47,10 @@ def sim_python():
 
 class RecordingRobot:
     """A FrankaRobot that keeps every torque it sent (gravity excluded, as the robot gets
-    it)."""
+    it) and the robot's own last desired torque it was limited from."""
 
     def __init__(self, inner) -> None:
-        self.inner, self.sent = inner, []
+        self.inner, self.sent, self.references = inner, [], []
 
     def __getattr__(self, name):
         return getattr(self.inner, name)
@@ -58,6 +58,7 @@ class RecordingRobot:
     def write(self, tau):
         self.inner.write(tau)
         self.sent.append(self.inner.sent.copy())
+        self.references.append(self.inner.reference.copy())
 
 
 def nullspace_error(q: np.ndarray, q_d: np.ndarray) -> float:
@@ -73,7 +74,8 @@ def nullspace_error(q: np.ndarray, q_d: np.ndarray) -> float:
 
 @pytest.fixture(scope="module")
 def franka_run(sim_python, tmp_path_factory):
-    """The free-space scenario on franka-sim: (metrics, record, torques sent, server log)."""
+    """The free-space scenario on franka-sim: (metrics, record, torques sent, each one's
+    step from the robot's last desired torque, server log, slowness)."""
     out = tmp_path_factory.mktemp("franka") / "record"
     with FrankaSimProcess(free_loopback_host(), python=sim_python) as sim:
         robot = RecordingRobot(open_franka(f"franka://{sim.host}", PandaModel()))
@@ -81,7 +83,8 @@ def franka_run(sim_python, tmp_path_factory):
                       out=out, robot=robot)
         log = sim.log
         busy = measure_slowness()  # the machine's slowness with franka-sim on it
-    return metrics, load_record(out), np.array(robot.sent), log, busy
+    steps = np.array(robot.sent) - np.array(robot.references)
+    return metrics, load_record(out), np.array(robot.sent), steps, log, busy
 
 
 @pytest.fixture(scope="module")
@@ -92,7 +95,7 @@ def mujoco_run(tmp_path_factory):
 
 
 def test_free_space_on_franka_sim_servoes_the_tip_within_the_limits(franka_run):
-    metrics, record, sent, server_log, busy = franka_run
+    metrics, record, sent, steps, server_log, busy = franka_run
     a = record.log
     q_d = np.deg2rad(record.scenario.scene.q0_deg)
     # the robot's clock: franka-sim's ticks, each one the loop's or counted as missed (it
@@ -114,7 +117,7 @@ def test_free_space_on_franka_sim_servoes_the_tip_within_the_limits(franka_run):
     assert np.all(np.isnan(a["F_e_true"])) and np.all(np.isnan(a["contact"]))
     assert np.all(np.isfinite(a["F_e"])) and np.all(np.isfinite(a["tau_e"]))
     # every torque sent (the move to the start and the run) within the robot's limits
-    rate = np.abs(np.diff(sent, axis=0)).max() / 1e-3
+    rate = np.abs(steps).max() / 1e-3
     assert rate <= TORQUE_RATE_LIMIT
     assert np.all(np.abs(sent) <= TORQUE_LIMITS)
     # the compute per tick is measured and printed (its bound is the benchmark's figure,
@@ -210,8 +213,9 @@ def test_the_page_shows_franka_sim_and_takes_clicks(sim_python, tmp_path):
                 client.wait_for(lambda m: m["type"] == "SceneNodeUpdateMessage"
                                 and m["name"] == IMAGE_NODE and "_data" in m["updates"],
                                 timeout=scaled(10.0))
-                wait_until(lambda: not app.loop.starting, timeout=60.0,
-                           what="the robot at the scenario's start posture")
+                wait_until(lambda: not app.loop.starting or app.loop.robot_error,
+                           timeout=60.0, what="the robot at the scenario's start posture")
+                assert app.loop.robot_error is None
                 # the link where the robot's measured q puts it (the plant follows it)
                 wait_until(lambda: shown_link5(client) is not None and np.linalg.norm(
                     shown_link5(client) - link5_from_q(app.runner.latest().snapshot.q))

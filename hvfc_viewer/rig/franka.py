@@ -79,6 +79,10 @@ class FrankaRobot:
         self.missed_deadlines = 0
         self.success_rate = 1.0  # the robot's control_command_success_rate, last read
         self.sent = np.zeros(NQ)  # the last torque sent [N m], gravity excluded
+        # the robot's own last desired torque (its state's tau_J_d, gravity excluded): the
+        # rate limit starts from it, as franka_hardware's does, not from what was sent (a
+        # late command the robot did not apply would otherwise be its start)
+        self.reference = np.zeros(NQ)
         self._error: str | None = None
         self._lost = False
         self._control = None
@@ -132,10 +136,9 @@ class FrankaRobot:
                 period = duration.to_sec()
         except RuntimeError as exc:
             self._fail(exc)
-        if self._fresh_control:
-            # The motion's first tick: the rate limit starts from the robot's own last
-            # desired torque, and the time since the last read says nothing of this loop.
-            self.sent = np.asarray(state.tau_J_d, float)
+        self.reference = np.asarray(state.tau_J_d, float)
+        if self._fresh_control:  # (the time since the last read says nothing of this loop)
+            self.sent = self.reference
             self._fresh_control = False
         elif period is not None and period > 1.5 * self.dt:
             self.missed_deadlines += int(round(period / self.dt)) - 1
@@ -170,7 +173,7 @@ class FrankaRobot:
         return self._q
 
     def _send(self, tau_without_gravity: np.ndarray) -> None:
-        tau = limit_torque(tau_without_gravity, self.sent, self.dt, self.torque_limits,
+        tau = limit_torque(tau_without_gravity, self.reference, self.dt, self.torque_limits,
                            self.torque_rate)
         try:
             self._control.writeOnce(self._pf.Torques(tau.tolist()))

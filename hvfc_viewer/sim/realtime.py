@@ -96,6 +96,7 @@ class RealtimeRunner:
         self._behind = False
         self._depth_wanted = False
         self._scale_wanted = 0  # the smallest display scale asked for since the last frame
+        self._frame_in_flight = False  # a frame taken from the asks, not yet published
         # (0: no frame asked for)
         self._scale_lock = threading.Lock()
         self._image: np.ndarray | None = None
@@ -187,8 +188,8 @@ class RealtimeRunner:
 
     @property
     def frame_wanted(self) -> bool:
-        """A display frame has been asked for and not yet rendered."""
-        return self._scale_wanted != 0
+        """A display frame has been asked for and not yet published."""
+        return self._scale_wanted != 0 or self._frame_in_flight
 
     def want_frame(self, depth: bool = False, scale: int = 1) -> None:
         """Ask for a new display frame at 1/`scale` of the camera's resolution (1, 2 or
@@ -232,6 +233,7 @@ class RealtimeRunner:
             with self._scale_lock:
                 depth, self._depth_wanted = self._depth_wanted, False
                 scale, self._scale_wanted = self._scale_wanted, 0
+                self._frame_in_flight = True  # (until it is published, below)
             t = loop.plant.time
             fresh = (self._image is None or t != self._image_time  # paused: the same picture
                      or scale < self._image_scale)  # (unless it is asked for larger)
@@ -255,6 +257,7 @@ class RealtimeRunner:
             body_pos=d.xpos.copy(), body_quat=d.xquat.copy(), grab_point=self._grab_point(),
             rtf=self._rtf(), behind=self._behind, paused=self._paused, spring_force=force,
             push_clipped=self._push_clipped and self._spring is not None)
+        self._frame_in_flight = False
 
     def _rtf(self) -> float:
         s = self._rtf_samples
