@@ -8,6 +8,7 @@ writer drains what was kept since its last look (`drain`), so the record streams
 
 from __future__ import annotations
 
+import time
 from collections.abc import Callable
 
 import numpy as np
@@ -15,6 +16,7 @@ import numpy as np
 from .log import ROW_WIDTH, Log
 
 TIMED_TICKS = 1 << 16  # the loop's compute per tick is kept for this many last ticks
+CPU_EVERY = 16  # ... and timed on the CPU clock one tick in this many (TickTimes)
 RECORD_CHUNK_S = 60.0  # [s] a page record's log grows by this much at a time
 Clock = Callable[[], "tuple[float, int]"]  # (the plant's time [s], the loop's tick)
 
@@ -76,23 +78,34 @@ class RunLog:
 
 class TickTimes:
     """The loop's own compute per tick [s] (a robot's read() returned to its write()), for
-    the run's metrics: on the wall clock (what a robot waits for) and on the loop thread's
-    CPU clock (the work itself, without the time other processes took the CPU), the last
-    TIMED_TICKS ticks' (65 s at 1 kHz)."""
+    the run's metrics: on the wall clock (what a robot waits for), every tick, and on the
+    loop thread's CPU clock (the work itself, without the time other processes took the
+    CPU), every CPU_EVERY-th tick only: reading that clock is a system call (1-6 us here,
+    against 0.06 us for the wall clock), and a sample of one tick in CPU_EVERY estimates
+    the same percentiles. The last TIMED_TICKS ticks' (65 s at 1 kHz)."""
 
     def __init__(self) -> None:
-        self._wall, self._cpu = np.zeros(TIMED_TICKS), np.zeros(TIMED_TICKS)
+        self._wall, self._cpu = np.zeros(TIMED_TICKS), np.zeros(TIMED_TICKS // CPU_EVERY)
         self.ticks = 0  # timed so far
+        self._cpu_ticks = 0  # of which on the CPU clock too
 
-    def add(self, wall: float, cpu: float) -> None:
+    def cpu_start(self) -> float:
+        """The thread's CPU clock [s] if this tick is one to time on it, else -1."""
+        return time.thread_time() if self.ticks % CPU_EVERY == 0 else -1.0
+
+    def add(self, wall: float, cpu_began: float) -> None:
+        """This tick's wall time [s]; `cpu_began`: what `cpu_start` returned."""
         k = self.ticks % TIMED_TICKS
-        self._wall[k], self._cpu[k] = wall, cpu
+        self._wall[k] = wall
         self.ticks += 1
+        if cpu_began >= 0.0:
+            self._cpu[self._cpu_ticks % len(self._cpu)] = time.thread_time() - cpu_began
+            self._cpu_ticks += 1
 
     def times(self, cpu: bool = False) -> np.ndarray:
-        """[s] oldest first: the wall clock's, or the CPU's."""
-        s, n = (self._cpu if cpu else self._wall), self.ticks
-        if n <= TIMED_TICKS:
+        """[s] oldest first: the wall clock's (each tick), or the CPU's (its sample)."""
+        s, n = (self._cpu, self._cpu_ticks) if cpu else (self._wall, self.ticks)
+        if n <= len(s):
             return s[:n].copy()
-        k = n % TIMED_TICKS
+        k = n % len(s)
         return np.concatenate([s[k:], s[:k]])

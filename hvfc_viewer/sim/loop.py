@@ -286,7 +286,8 @@ class Loop:
         except DeviceError as exc:
             self._robot_stopped(str(exc))
             return
-        began, began_cpu = time.perf_counter(), time.thread_time()
+        compute = self.compute
+        began, began_cpu = time.perf_counter(), compute.cpu_start()
         if self.rig is None:
             t = state.t
         else:
@@ -310,7 +311,7 @@ class Loop:
         log = self.runlog.log
         row = log.next_row() if log is not None else self._row
         tau = controller.step(t, terms, q, dq, p, seen, F_e, tau_e, p_d, dp_d, row)
-        self.compute.add(time.perf_counter() - began, time.thread_time() - began_cpu)
+        compute.add(time.perf_counter() - began, began_cpu)
         failed = self._write(tau)
         self._after_write(row)
         row[_T] = t

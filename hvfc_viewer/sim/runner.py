@@ -52,7 +52,8 @@ def _lowpass(x: np.ndarray, dt: float) -> np.ndarray:
 def robot_metrics(loop: Loop) -> dict:
     """What the robot's side saw: the control ticks it ran without a fresh command
     (`missed_deadlines`); the loop's compute per tick from read() returning to write()
-    [ms] (p50, p99, max on the wall clock; p50, p99 on the loop thread's CPU clock); the
+    [ms] (p50, p99, max on the wall clock, every tick; p50, p99 on the loop thread's CPU
+    clock, one tick in `events.CPU_EVERY`: reading it is a system call); the
     largest torque rate of the logged commands [N m/s]; the robot's error that stopped the
     run (None); its URL."""
     compute, cpu = loop.compute.times() * 1e3, loop.compute.times(cpu=True) * 1e3
