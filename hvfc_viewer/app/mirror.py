@@ -18,9 +18,13 @@ from ..rig.plant import Plant
 from ..rig.scene import SurfaceConfig
 from ..sim.realtime import Published
 from ..sim.scenario import Scenario
-from ..study.marks import PATH_SECONDS, draw_overlays
-from .picture_overlays import PUSH_ARROW_SCALE, draw_scene_overlays
-from .scene_nodes import Overlays, add_robot, add_stage, pose_robot
+from ..study.marks import PATH_SECONDS, draw_overlays  # noqa: F401  (the replay's, a record's)
+from .camera_frames import CameraFrame, ScenePicture
+from .picture_overlays import PUSH_ARROW_SCALE
+from .scene_nodes import Overlays, add_highlights, add_robot, add_stage, pose_robot
+
+GIZMO_SCALE = 0.3  # [m] the gizmo's arrows: as long as a link, so that it is found
+GIZMO_HINT = "drag the arrows: push {link}"
 
 
 def surface_hit(surface: SurfaceConfig, origin, direction,
@@ -65,8 +69,18 @@ class SceneMirror:
                                       colors=(200, 0, 200), shaft_radius=0.004,
                                       head_radius=0.01, head_length=0.02, visible=False)
         grab = plant.data.xipos[plant.model.body("panda_link5").id].copy()
-        self.gizmo = scene.add_transform_controls("/gizmo", scale=0.15,
+        self.gizmo = scene.add_transform_controls("/gizmo", scale=GIZMO_SCALE, line_width=4.0,
                                                   disable_rotations=True, position=grab)
+        # its hint beside it, and the pushed link lit while the push lasts (its force in N)
+        self._hint = scene.add_label("/gizmo/hint", GIZMO_HINT.format(link="panda_link5"),
+                                     position=(0.0, 0.0, 0.5 * GIZMO_SCALE),
+                                     anchor="bottom-center")
+        self._highlights = add_highlights(scene, plant.model)
+        model = plant.model
+        self._coms = {name: (model.body(name).id, model.body_ipos[model.body(name).id].copy())
+                      for name in self._highlights}
+        self._lit: str | None = None
+        self._hint_text = ""
 
     def update(self, pub: Published, dragging: bool) -> None:
         """Move the scene to `pub`; the gizmo follows the grab point unless it is dragged."""
@@ -81,6 +95,36 @@ class SceneMirror:
             if push and pub.grab_point is not None:
                 tip = pub.grab_point + PUSH_ARROW_SCALE * pub.spring_force
                 self._push.points = np.array([[pub.grab_point, tip]])
+            self._show_push(pub, bool(push) and dragging)
+
+    def grabbed_link(self, pub: Published) -> str | None:
+        """The link whose centre of mass is the published grab point (None: no grab)."""
+        if pub.grab_point is None:
+            return None
+        best, far = None, np.inf
+        for name, (bid, ipos) in self._coms.items():
+            w, x, y, z = pub.body_quat[bid]
+            R = np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+                          [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+                          [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]])
+            d = float(np.linalg.norm(pub.body_pos[bid] + R @ ipos - pub.grab_point))
+            if d < far:
+                best, far = name, d
+        return best
+
+    def _show_push(self, pub: Published, pushing: bool) -> None:
+        """The gizmo's hint, or while a push lasts its force [N]; the pushed link lit."""
+        link = self.grabbed_link(pub)
+        lit = link if pushing else None
+        if lit != self._lit:
+            for name, handle in self._highlights.items():
+                handle.visible = name == lit
+            self._lit = lit
+        text = (f"push {np.linalg.norm(pub.spring_force):.1f} N on {link}" if pushing
+                else GIZMO_HINT.format(link=link or "the arm"))
+        if text != self._hint_text:
+            self._hint.text = text
+            self._hint_text = text
 
     def record(self, pub: Published) -> None:
         """Keep the tip's pixel over the last PATH_SECONDS (call for every publication)."""
@@ -92,22 +136,25 @@ class SceneMirror:
         while path[0][0] < s.t - PATH_SECONDS:
             path.popleft()
 
-    def camera_frame(self, pub: Published) -> np.ndarray | None:
-        """The published display frame with its 2D overlays (detection, p_d, the tip's
-        recent pixel path), at the frame's resolution, or None before the first frame."""
+    def camera_frame(self, pub: Published) -> CameraFrame | None:
+        """The published display frame (unmarked, at its resolution) with what its 2D
+        marks show (detection, p_d, the tip's recent pixel path), or None before the first
+        frame: each browser draws the marks at the size it shows it (views)."""
         s = pub.snapshot
         if pub.image is None:
             return None
-        return draw_overlays(pub.image, s.p_meas, s.p_d, [p for _, p in self.path],
-                             pub.image_scale)
+        p_meas = None if s.p_meas is None else np.array(s.p_meas, float)
+        return CameraFrame(pub.image, pub.image_scale, p_meas, np.array(s.p_d, float),
+                           tuple(p for _, p in self.path), np.array(s.x, float))
 
-    def picture_frame(self, pub: Published, frame: np.ndarray) -> np.ndarray:
-        """`frame` (a `camera_frame`) with the 3D scene's overlays drawn into it, hidden
-        where the frame's depth (if it has one) shows something in front: the camera
-        view's picture."""
+    def picture_frame(self, pub: Published, frame: CameraFrame) -> ScenePicture:
+        """`frame` (a full-resolution `camera_frame`) as the camera view's picture: with
+        the 3D scene's overlays, hidden where the frame's depth (if it has one) shows
+        something in front; drawn for each browser's size when it is sent."""
         s = pub.snapshot
         target = self.overlays.target_point(s.p_d, s.surface_offset)
         push = None
         if pub.grab_point is not None and np.linalg.norm(pub.spring_force) > 1e-9:
-            push = (pub.grab_point, pub.spring_force)
-        return draw_scene_overlays(frame, self.camera, pub.depth, s.x, s.F_e, target, push)
+            push = (pub.grab_point.copy(), pub.spring_force.copy())
+        return ScenePicture(frame, self.camera, pub.depth, np.array(s.x, float),
+                            np.array(s.F_e, float), target, push)

@@ -1,28 +1,111 @@
-"""The 3D overlays of the scene drawn into the camera view's picture: the target ball on
-the surface, the tool tip's sphere, the line of sight zeta (seen end-on from the camera: a
-dot on the tip), the F_e arrow and the push. They are projected with the camera model that
-rendered the image, so they are in register with it by construction; a part of an overlay
-that the image's depth shows something in front of (the arm, the surface) is not drawn.
+"""The marks the page draws on the camera image, and the page's legend of them.
 
-The colours are the 3D scene's (scene_nodes): the page's legend holds for both views.
+- The 2D marks (`draw_marks`), on the picture-in-picture image and the camera view's
+  picture: the detected marker (a green ring), the target pixel p_d (a yellow cross, open
+  in its middle) and the tip's path over the last PATH_SECONDS (a black line).
+- The 3D overlays of the scene (`draw_scene_overlays`), on the camera view's picture: the
+  target ball on the surface, the tool tip's sphere (a red ring), the line of sight zeta
+  (seen end-on from the camera: a blue dot on the tip), the F_e arrow and the push. They
+  are projected with the camera model that rendered the image, so they are in register
+  with it by construction; a part that the image's depth shows something in front of (the
+  arm, the surface) is not drawn.
+
+Sizes are in screen pixels at the size the image is drawn on the page (`screen`: screen
+pixels per image pixel), so that a mark reads whatever the panel's size: lines LINE_PX
+wide, and marks that sit on one point when the tip has settled (the dot, the ball's ring,
+the detection's ring, the cross) at radii apart from one another. The colours are the 3D
+scene's (scene_nodes): LEGEND names each mark in its colour, for both views.
 """
 
 from __future__ import annotations
+
+import math
 
 import cv2
 import numpy as np
 
 from ..rig.camera import PinholeCamera
-from .scene_nodes import FORCE_ARROW_SCALE
+from .scene_nodes import FORCE_ARROW_SCALE, FORCE_RGB, PUSH_RGB, TARGET_RGB, TIP_RGB, ZETA_RGB
 
 OCCLUSION_SLACK = 0.02  # [m] an overlay point this far behind the depth shown still counts
 SEGMENT_SAMPLES = 24  # points along a segment tested against the depth
 TARGET_RADIUS, TIP_RADIUS = 0.01, 0.014  # [m] the 3D scene's balls
 PUSH_ARROW_SCALE = 0.01  # [m/N] as the 3D scene draws it
-TARGET_RGB, TIP_RGB, ZETA_RGB = (255, 220, 0), (230, 20, 20), (60, 140, 255)
-FORCE_RGB, PUSH_RGB = (255, 120, 0), (200, 0, 200)
+CROSS_RGB, RING_RGB, TRAIL_RGB = (255, 220, 0), (40, 230, 40), (10, 10, 10)
+# [screen px] at the size the image is drawn
+LINE_PX = 2.0  # every line's width
+DOT_PX = 3.0  # zeta's dot (radius)
+RING_MIN_PX = 7.0  # the detection's ring (radius), at least
+DETECTION_RADIUS = 14.0  # [camera px, full resolution]: outside the tip ball (~8 px)
+CROSS_ARM_PX = 7.0  # the cross's arms, from a gap as wide as the ring
+HEAD_PX = (8.0, 5.0)  # an arrowhead's length and half-width
 SUB = 4  # cv2 drawing with 2 bits of sub-pixel precision
 SHIFT = 2
+
+# (colour, mark, what it means): the legend, in the order a newcomer meets them
+MARKS = (
+    (TIP_RGB, "red ball", "the tool tip (its marker)"),
+    (RING_RGB, "green ring", "the marker as the camera detects it"),
+    (CROSS_RGB, "yellow cross", "the target pixel p_d (a yellow ball on the surface in 3D)"),
+    (TRAIL_RGB, "black line", "the tip's path over the last 3 s"),
+    (ZETA_RGB, "blue line", "zeta, the camera's line of sight to the tip (a dot in the "
+                            "camera view)"),
+    (FORCE_RGB, "orange arrow", "F_e, the contact force"),
+    (PUSH_RGB, "magenta arrow", "your push: drag the gizmo's arrows on the arm"),
+)
+
+
+def _swatch(rgb) -> str:
+    r, g, b = rgb
+    return (f"<span style='color:#{r:02x}{g:02x}{b:02x};text-shadow:0 0 1px #000'>"
+            f"&#9632;</span>")
+
+
+LEGEND = " &nbsp; ".join(f"{_swatch(rgb)} **{name}** {meaning}" for rgb, name, meaning
+                         in MARKS) + ". Click the camera image or the surface to set p_d."
+
+
+def line_width(screen: float) -> int:
+    """[image px] a line LINE_PX screen pixels wide, for `screen` screen px per image px."""
+    return max(1, math.ceil(LINE_PX / max(screen, 1e-6) - 1e-9))
+
+
+def _pt(p) -> tuple[int, int]:
+    return int(round(p[0] * SUB)), int(round(p[1] * SUB))
+
+
+def _r(radius: float) -> int:
+    return max(1, int(round(radius * SUB)))
+
+
+def draw_marks(image: np.ndarray, p_meas, p_d, path, scale: float = 1.0,
+               screen: float = 1.0) -> np.ndarray:
+    """The image with the 2D marks of one state (pixels of the camera's full resolution:
+    the detection p_meas (None: none), the target p_d, the tip's recent path), the image
+    being `scale` of that resolution (0.5: half as wide) and drawn `screen` screen px per
+    image px on the page. Copies the image."""
+    out = image.copy()
+    px = 1.0 / screen  # [image px] per screen px
+    width = line_width(screen)
+
+    def at(p) -> np.ndarray:  # a camera pixel's place in this image (pixel-index centres)
+        return (np.asarray(p, float) + 0.5) * scale - 0.5
+
+    if len(path) > 1:
+        pts = np.round(at(np.asarray(path, float)) * SUB).astype(np.int32)
+        cv2.polylines(out, [pts.reshape(-1, 1, 2)], False, TRAIL_RGB, width, cv2.LINE_AA,
+                      shift=SHIFT)
+    ring = max(RING_MIN_PX * px, DETECTION_RADIUS * scale)
+    if p_meas is not None:
+        cv2.circle(out, _pt(at(p_meas)), _r(ring), RING_RGB, width, cv2.LINE_AA, shift=SHIFT)
+    c = at(p_d)
+    gap = ring + 2.0 * LINE_PX * px  # outside the ring: the ring shows in the cross's middle
+    arm = gap + CROSS_ARM_PX * px
+    for du, dv in ((1, 1), (1, -1), (-1, 1), (-1, -1)):
+        d = np.array([du, dv]) / math.sqrt(2.0)
+        cv2.line(out, _pt(c + gap * d), _pt(c + arm * d), CROSS_RGB, width, cv2.LINE_AA,
+                 shift=SHIFT)
+    return out
 
 
 class Projector:
@@ -56,14 +139,10 @@ class Projector:
         return float(self.camera.K[1, 1]) * r / self.camera.depth(np.asarray(x, float))
 
 
-def _pt(p) -> tuple[int, int]:
-    return int(round(p[0] * SUB)), int(round(p[1] * SUB))
-
-
 def draw_segment(out: np.ndarray, proj: Projector, a, b, rgb, thickness: int = 2,
-                 head: bool = False) -> None:
+                 head: bool = False, screen: float = 1.0) -> None:
     """Segment a -> b [m, world], its visible stretches only; an arrowhead at b if asked
-    and b is visible."""
+    and b is visible (HEAD_PX on the screen)."""
     a, b = np.asarray(a, float), np.asarray(b, float)
     ts = np.linspace(0.0, 1.0, SEGMENT_SAMPLES + 1)
     seen = [proj.visible(a + t * (b - a)) for t in ts]
@@ -80,35 +159,40 @@ def draw_segment(out: np.ndarray, proj: Projector, a, b, rgb, thickness: int = 2
         p, q = proj.pixel(a), proj.pixel(b)
         d = q - p
         n = float(np.linalg.norm(d))
-        if n > 4.0:
+        length, half = (h / screen for h in HEAD_PX)
+        if n > 0.5 * length:
             d /= n
             for side in (1.0, -1.0):
-                w = q - 7.0 * d + side * 4.0 * np.array([-d[1], d[0]])
+                w = q - length * d + side * half * np.array([-d[1], d[0]])
                 cv2.line(out, _pt(q), _pt(w), rgb, thickness, cv2.LINE_AA, shift=SHIFT)
 
 
 def draw_scene_overlays(image: np.ndarray, camera: PinholeCamera, depth: np.ndarray | None,
-                        x, F_e, target=None, push=None) -> np.ndarray:
-    """The image with the overlays of one state: the tip at x [m], the contact force F_e
-    [N], the target ball at `target` [m] (None: not on the surface) and the push (grab
-    point [m], force [N]) if the gizmo pulls. Copies the image."""
+                        x, F_e, target=None, push=None, screen: float = 1.0) -> np.ndarray:
+    """The image (the camera's full resolution) with the overlays of one state: the tip at
+    x [m], the contact force F_e [N], the target ball at `target` [m] (None: not on the
+    surface) and the push (grab point [m], force [N]) if the gizmo pulls; drawn `screen`
+    screen px per image px on the page. Copies the image."""
     out = image.copy()
     proj = Projector(camera, depth)
+    width = line_width(screen)
+    px = 1.0 / screen
     x = np.asarray(x, float)
     if target is not None and proj.visible(target):
-        cv2.circle(out, _pt(proj.pixel(target)), int(round(SUB * proj.radius(target,
-                   TARGET_RADIUS))), TARGET_RGB, -1, cv2.LINE_AA, shift=SHIFT)
+        cv2.circle(out, _pt(proj.pixel(target)), _r(max(proj.radius(target, TARGET_RADIUS),
+                   3.0 * px)), TARGET_RGB, -1, cv2.LINE_AA, shift=SHIFT)
     F_e = np.asarray(F_e, float)
     if np.linalg.norm(F_e) > 1e-6:
-        draw_segment(out, proj, x, x + FORCE_ARROW_SCALE * F_e, FORCE_RGB, head=True)
+        draw_segment(out, proj, x, x + FORCE_ARROW_SCALE * F_e, FORCE_RGB, width, True, screen)
     if push is not None:
         grab, force = (np.asarray(c, float) for c in push)
         if np.linalg.norm(force) > 1e-9:
-            draw_segment(out, proj, grab, grab + PUSH_ARROW_SCALE * force, PUSH_RGB,
-                         head=True)
+            draw_segment(out, proj, grab, grab + PUSH_ARROW_SCALE * force, PUSH_RGB, width,
+                         True, screen)
     if proj.visible(x):  # last: on top of the arrows that start there
         p = proj.pixel(x)
-        cv2.circle(out, _pt(p), int(round(SUB * proj.radius(x, TIP_RADIUS))), TIP_RGB, 1,
-                   cv2.LINE_AA, shift=SHIFT)
-        cv2.circle(out, _pt(p), 3 * SUB, ZETA_RGB, -1, cv2.LINE_AA, shift=SHIFT)
+        dot = DOT_PX * px
+        tip = max(proj.radius(x, TIP_RADIUS), dot + 2.0 * LINE_PX * px)
+        cv2.circle(out, _pt(p), _r(tip), TIP_RGB, width, cv2.LINE_AA, shift=SHIFT)
+        cv2.circle(out, _pt(p), _r(dot), ZETA_RGB, -1, cv2.LINE_AA, shift=SHIFT)
     return out

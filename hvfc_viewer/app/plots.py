@@ -1,6 +1,9 @@
 """The page's live plots (uPlot): pixel error [px], contact force [N], interaction torque
 [Nm] and the vision Lyapunov function [J] over the last `PLOT_SECONDS` of simulated time,
-each axis labelled with its unit."""
+each axis labelled with its unit. Every quantity plotted is a norm (or V, never
+negative): each y axis runs from 0 to a little over its largest value, and at least to
+its plot's MIN_TOP, so that a flat line (a settled tip) shows as flat, not as noise
+magnified into ticks that all read alike ("3.781" twice); its labels get Y_AXIS_PX."""
 
 from __future__ import annotations
 
@@ -12,6 +15,17 @@ import viser
 from ..sim.loop import Snapshot
 
 PLOT_SECONDS = 10.0
+MIN_TOP = {"pixel": 2.0, "force": 2.0, "tau_h": 1.0, "V": 1e-3}  # [px, N, Nm, J]
+HEADROOM = 1.1  # the y axis ends this much above the largest value shown
+Y_AXIS_PX = 56  # [CSS px] the y axis's width: room for its labels ("0.0008", "12.5")
+AXES = ({}, {"size": Y_AXIS_PX})
+
+
+def y_range(values: np.ndarray, min_top: float) -> tuple[float, float]:
+    """(0, top): top a little over the largest finite value, and at least `min_top`."""
+    finite = values[np.isfinite(values)]
+    top = float(finite.max()) * HEADROOM if finite.size else 0.0
+    return 0.0, max(min_top, top)
 
 
 def _auto_scales() -> dict:
@@ -28,20 +42,21 @@ class Plots:
             self._plots = {
                 "pixel": gui.add_uplot((x, x), ({"label": "t [s]"},
                                                 {"label": "pixel error [px]", "stroke": "red"}),
-                                       title="pixel error [px]", aspect=2.0, scales=_auto_scales()),
+                                       title="pixel error [px]", aspect=2.0, scales=_auto_scales(),
+                                       axes=AXES),
                 "force": gui.add_uplot((x, x, x), ({"label": "t [s]"},
                                                    {"label": "|F_e| [N]", "stroke": "orange"},
                                                    {"label": "f_d [N]", "stroke": "gray"}),
                                        title="contact force [N]", aspect=2.0,
-                                       scales=_auto_scales()),
+                                       scales=_auto_scales(), axes=AXES),
                 "tau_h": gui.add_uplot((x, x), ({"label": "t [s]"},
                                                 {"label": "|tau_h| [Nm]", "stroke": "purple"}),
                                        title="interaction torque [Nm]", aspect=2.0,
-                                       scales=_auto_scales()),
+                                       scales=_auto_scales(), axes=AXES),
                 "V": gui.add_uplot((x, x), ({"label": "t [s]"},
                                             {"label": "V [J]", "stroke": "blue"}),
                                    title="vision Lyapunov V [J]", aspect=2.0,
-                                   scales=_auto_scales()),
+                                   scales=_auto_scales(), axes=AXES),
             }
 
     def clear(self) -> None:
@@ -63,10 +78,9 @@ class Plots:
         h = np.array(self._history)
         t = h[:, 0]
         lo, hi = t[-1] - PLOT_SECONDS, t[-1]
-        scales = {"x": {"time": False, "auto": False, "range": (lo, hi)}, "y": {"auto": True}}
-        self._plots["pixel"].data = (t, h[:, 1])
-        self._plots["force"].data = (t, h[:, 2], h[:, 3])
-        self._plots["tau_h"].data = (t, h[:, 4])
-        self._plots["V"].data = (t, h[:, 5])
-        for p in self._plots.values():
-            p.scales = scales
+        columns = {"pixel": (1,), "force": (2, 3), "tau_h": (4,), "V": (5,)}
+        for name, cols in columns.items():
+            plot = self._plots[name]
+            plot.data = (t, *(h[:, c] for c in cols))
+            plot.scales = {"x": {"time": False, "auto": False, "range": (lo, hi)},
+                           "y": {"auto": False, "range": y_range(h[:, cols], MIN_TOP[name])}}

@@ -26,7 +26,14 @@ from ..rig.world import FINGERS, VISUAL_LINKS
 
 VIEW_POSITION = np.array([1.25, -1.75, 1.25])  # [m] the pages' initial viewpoint
 VIEW_LOOK_AT = np.array([0.15, 0.20, 0.50])
-FORCE_ARROW_SCALE = 0.015  # [m/N]
+# The F_e arrow: long and thick enough to stand out of the hand in the pages' first view
+# (at 8 N it reaches 0.24 m from the tip, past the gripper's 0.1 m)
+FORCE_ARROW_SCALE = 0.03  # [m/N]
+FORCE_SHAFT, FORCE_HEAD = 0.007, (0.018, 0.04)  # [m] shaft radius; head radius, length
+# The overlays' colours, one per mark (the camera view's picture draws them alike:
+# picture_overlays, whose LEGEND names them)
+TARGET_RGB, TIP_RGB, ZETA_RGB = (255, 220, 0), (230, 20, 20), (60, 140, 255)
+FORCE_RGB, PUSH_RGB = (255, 120, 0), (200, 0, 200)
 ZETA_LENGTH = 0.25  # [m] the line of sight drawn beyond the tool tip
 NO_SHADOWS = dict(cast_shadow=False, receive_shadow=False)
 PAGE_MESH_FRACTION = 0.03  # share of the visual meshes' triangles the page draws (~5.8k)
@@ -101,6 +108,26 @@ def add_robot(scene: viser.SceneApi, model) -> dict[int, viser.FrameHandle]:
     return frames
 
 
+HIGHLIGHT_LINKS = tuple(f"panda_link{i}" for i in range(1, 8))  # the links a gizmo pushes
+HIGHLIGHT_OPACITY = 0.55
+HIGHLIGHT_GROWTH = 1.03  # a little larger than the link, so that it shows over it
+
+
+def add_highlights(scene: viser.SceneApi, model) -> dict[str, viser.MeshHandle]:
+    """Each pushable link's mesh again, in the push's colour, see-through and hidden, under
+    `/robot/<body>/highlight`: {body name: its handle}; shown while that link is pushed."""
+    meshes = load_visual_meshes(PAGE_MESH_FRACTION, PAGE_MESH_MIN_FACES)
+    out: dict[str, viser.MeshHandle] = {}
+    for key, body in VISUAL_LINKS.items():
+        if body not in HIGHLIGHT_LINKS:
+            continue
+        mesh = link_mesh(meshes[key], 0.0)
+        out[body] = scene.add_mesh_simple(
+            f"/robot/{body}/highlight", mesh.vertices * HIGHLIGHT_GROWTH, mesh.faces,
+            color=PUSH_RGB, opacity=HIGHLIGHT_OPACITY, visible=False, **NO_SHADOWS)
+    return out
+
+
 def pose_robot(frames: dict[int, viser.FrameHandle], pos: np.ndarray,
                quat: np.ndarray) -> None:
     """Pose the links from (nbody, 3) positions and (nbody, 4) quaternions (w, x, y, z)."""
@@ -126,13 +153,13 @@ class Overlays:
                                  aspect=camera.width / camera.height, scale=0.12,
                                  color=(40, 40, 40), position=camera.position,
                                  wxyz=mat_to_wxyz(camera.cRb.T))
-        self._tool = scene.add_icosphere("/tool_tip", radius=0.014, color=(230, 20, 20))
-        self._target = scene.add_icosphere("/target", radius=0.01, color=(255, 220, 0))
+        self._tool = scene.add_icosphere("/tool_tip", radius=0.014, color=TIP_RGB)
+        self._target = scene.add_icosphere("/target", radius=0.01, color=TARGET_RGB)
         self._force = scene.add_arrows("/force", points=np.zeros((1, 2, 3)),
-                                       colors=(255, 120, 0), shaft_radius=0.004,
-                                       head_radius=0.01, head_length=0.02)
+                                       colors=FORCE_RGB, shaft_radius=FORCE_SHAFT,
+                                       head_radius=FORCE_HEAD[0], head_length=FORCE_HEAD[1])
         self._zeta = scene.add_line_segments("/line_of_sight", points=np.zeros((1, 2, 3)),
-                                             colors=(60, 140, 255), thickness=2.0,
+                                             colors=ZETA_RGB, thickness=2.0,
                                              thickness_units="screen")
 
     def _slab_centre(self, offset: np.ndarray) -> np.ndarray:

@@ -10,7 +10,8 @@ in docs/page.md and docs/benchmarks.md.
 
 The pages this package serves (`viser_server`) run a script of ours before viser's client
 starts (HEAD_JS, first in the page's `<head>`), which sets all three without a reload and
-leaves what it found in `window.__hvfcGl` ({renderer, software, fps, early}).
+leaves what it found in `window.__hvfcGl` ({renderer, software, fps, early}); the page's
+own script (keys, layout, viser's notice closed: page_script.py) comes right after it.
 `window.__hvfcNativeRaf` is the browser's own `requestAnimationFrame`, for a probe that
 counts the browser's frames (tests/page_probe.py). A page served without the head script
 gets a connect-time script that can only reload it at LIGHT_PAGE_QUERY.
@@ -32,6 +33,7 @@ import viser
 from viser import _messages
 
 from .inputs import InputFunnel, Refused
+from .page_script import page_js
 
 LIGHT_PIXEL_RATIO = 0.5
 LIGHT_PAGE_QUERY = f"?fixedDpr={LIGHT_PIXEL_RATIO:g}"
@@ -124,13 +126,14 @@ RENDERER
 })();""".replace("RENDERER", RENDERER_JS).replace("RATIO", f"{LIGHT_PIXEL_RATIO:g}") \
     .replace("FPS", f"{SOFTWARE_FPS:g}").replace("SLACK", f"{FRAME_SLACK_MS:g}")
 HEAD_MARK = 'data-hvfc="software-gl"'  # the script tag's attribute: tests look for it
+PAGE_MARK = 'data-hvfc="page"'  # the page script's (keys, layout: page_script.py)
 MSAA_QUERY = "msaa=1"  # keeps a software renderer's multisampling
 
+# The page's own note, one line, in place of viser's notice (page_script closes that one).
 LIGHT_PAGE_NOTE = (
-    f"Without a GPU this page switches itself to pixel ratio {LIGHT_PIXEL_RATIO:g} (the "
-    f"[lighter page]({LIGHT_PAGE_QUERY})): it shows the camera image more often. "
-    f"[Full resolution]({FULL_PAGE_QUERY}) keeps every pixel. It also draws at most "
-    f"{SOFTWARE_FPS:g} frames a second; [unpaced](?{FPS_QUERY}) it draws as many as it can.")
+    f"No GPU? The [lighter page]({LIGHT_PAGE_QUERY}) (pixel ratio {LIGHT_PIXEL_RATIO:g}, "
+    f"{SOFTWARE_FPS:g} frames/s) shows more camera images; [full resolution]"
+    f"({FULL_PAGE_QUERY}), [unpaced](?{FPS_QUERY}).")
 
 
 def lighten_if_software(client: viser.ClientHandle) -> bool:
@@ -161,7 +164,8 @@ def client_root() -> pathlib.Path | None:
             return None
         root = pathlib.Path(tempfile.mkdtemp(prefix="hvfc_viewer-client-"))
         atexit.register(shutil.rmtree, root, True)
-        page = html.replace("<head>", f"<head><script {HEAD_MARK}>{HEAD_JS}</script>", 1)
+        page = html.replace("<head>", f"<head><script {HEAD_MARK}>{HEAD_JS}</script>"
+                            f"<script {PAGE_MARK}>{page_js()}</script>", 1)
         (root / "index.html").write_text(page, encoding="utf-8")
         _client_root = root
         return root

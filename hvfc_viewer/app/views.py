@@ -20,21 +20,32 @@ recorded in `stream_error`, and the stream goes on while the browser is connecte
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import threading
 import time
 import warnings
 from collections.abc import Callable
 
-import cv2
 import numpy as np
 import viser
 import viser.transforms as vtf
 
 from ..rig.camera import PinholeCamera
 from ..sim.realtime import DISPLAY_SCALES
+from .camera_frames import CameraFrame, ScenePicture
 from .camera_picture import Picture
-from .camera_view import Letterbox, ViewerPose, camera_pose, pip_panel, pose_matches
+from .camera_view import (
+    PIP_DISTANCE,
+    PIP_MARGIN,
+    ImagePanel,
+    Letterbox,
+    ViewerPose,
+    camera_pose,
+    pip_panel,
+    pose_matches,
+)
+from .labels import CAMERA_VIEW_LABEL, ORBIT_VIEW_LABEL
 from .software_gl import LIGHT_PAGE_NOTE, lighten_if_software
 
 # A browser can leave while its stream thread is sending to it; viser drops what is sent
@@ -42,11 +53,18 @@ from .software_gl import LIGHT_PAGE_NOTE, lighten_if_software
 warnings.filterwarnings("ignore", message=r"Queued a \w+ on a closed connection",
                         category=UserWarning)
 
+__all__ = ["CAMERA_VIEW_LABEL", "ORBIT_VIEW_LABEL", "ClientView", "display_scale"]
+
 IMAGE_NODE = "/camera_image"
 PIP_SIZES = {"small": 0.36, "large": 0.72}  # share of the canvas height
+PIP_WIDTHS = {"small": 0.5, "large": 0.9}  # and at most this share of its width
 PIP_CHOICES = ("small", "large", "hidden")
-CAMERA_VIEW_LABEL = "camera view (through the eye-to-hand camera)"
-ORBIT_VIEW_LABEL = "3D view"
+# The corners the picture-in-picture may take, in order, the first that does not hide the
+# tool tip: a wide canvas has the panel beside it; a tall one (a phone) has viser's
+# bottom sheet over its lower edge
+PIP_CORNERS_WIDE = ("lower-left", "upper-left", "lower-right", "upper-right")
+PIP_CORNERS_TALL = ("upper-left", "upper-right", "lower-left", "lower-right")
+PIP_TIP_CLEARANCE = 0.04  # share of the canvas height kept between the tip and the panel
 PING_KEY = "hvfc_viewer.ping"
 PING_TIMEOUT = 2.0  # [s] a browser that does not answer gets the next frame anyway
 PING_ROUND_TRIPS = 1  # frames a page draws between two images (its frames paced: software_gl)
@@ -54,6 +72,37 @@ MIN_IMAGE_PERIOD = 1.0 / 15.0  # [s] and at least this long (a fast page, a slow
 JPEG_QUALITY = 85
 LIGHT_PAGE_ORDER = 1e6  # the lighter page's note: after every folder of the panel
 SNAP_BACK_PERIOD = 0.25  # [s] a camera view puts a moved camera back at most this often
+
+
+def pip_share(size: str, aspect: float, W: int, H: int) -> float:
+    """The share of the canvas height a picture-in-picture panel of `size` takes: PIP_SIZES's,
+    less on a canvas (width / height `aspect`) too narrow for it to stay within PIP_WIDTHS
+    of its width."""
+    return min(PIP_SIZES[size], PIP_WIDTHS[size] * aspect * H / W)
+
+
+def pip_in_corner(panel: ImagePanel, corner: str, R: np.ndarray, fov_y: float,
+                  aspect: float) -> ImagePanel:
+    """The lower-left panel of `pip_panel` moved to `corner` ("upper-right", ...) of the
+    view (the viewer's rotation R, vertical field of view fov_y [rad], canvas aspect)."""
+    half_h = PIP_DISTANCE * math.tan(0.5 * fov_y)
+    margin = 2.0 * half_h * PIP_MARGIN
+    dx = 2.0 * half_h * aspect - 2.0 * margin - panel.render_width if "right" in corner else 0.0
+    dy = -(2.0 * half_h - 2.0 * margin - panel.render_height) if "upper" in corner else 0.0
+    return dataclasses.replace(panel, center=panel.center + np.asarray(R, float) @ [dx, dy, 0.0])
+
+
+def pip_hides(panel: ImagePanel, point, position, fov_y: float, clearance: float) -> bool:
+    """Whether `panel` covers world point `point` [m] for a viewer at `position`, or comes
+    within `clearance` (a share of the canvas height) of it."""
+    p = panel.R.T @ (np.asarray(point, float) - np.asarray(position, float))
+    if p[2] <= 1e-9:
+        return False  # behind the viewer: not on the canvas
+    q = p[:2] * PIP_DISTANCE / p[2]
+    c = panel.R.T @ (panel.center - np.asarray(position, float))
+    pad = clearance * 2.0 * PIP_DISTANCE * math.tan(0.5 * fov_y)
+    return bool(abs(q[0] - c[0]) < 0.5 * panel.render_width + pad
+                and abs(q[1] - c[1]) < 0.5 * panel.render_height + pad)
 
 
 def display_scale(drawn_height: float, height: int) -> int:
@@ -87,6 +136,8 @@ class ClientView:
         self._closed = False
         self.mode = "orbit"  # or "camera"
         self.pip_size = "small"
+        self.pip_corner = PIP_CORNERS_WIDE[0]
+        self._tip: np.ndarray | None = None  # [m] the tool tip, as last offered
         self.saved: ViewerPose | None = None  # the orbit pose to return to
         self.letterbox = Letterbox.fit(self.W, self.H, self._aspect())
         self.images_sent = 0
@@ -124,11 +175,39 @@ class ClientView:
         c = self.client.camera
         return c.aspect if c.image_height > 0 and c.image_width > 0 else 4.0 / 3.0
 
-    def _pip_panel(self):
+    def _pip_panel(self) -> ImagePanel:
+        """The panel for the browser's camera now, in the first corner (of its canvas's
+        order) that keeps clear of the tool tip; the corner it had while that one still
+        does (a tip on the border does not make it jump to and fro)."""
         c = self.client.camera
         R = vtf.SO3(np.asarray(c.wxyz, float)).as_matrix()
-        share = PIP_SIZES.get(self.pip_size, PIP_SIZES["small"])
-        return pip_panel(self.W, self.H, c.position, R, float(c.fov), self._aspect(), share)
+        size = self.pip_size if self.pip_size in PIP_SIZES else "small"
+        aspect, fov = self._aspect(), float(c.fov)
+        base = pip_panel(self.W, self.H, c.position, R, fov, aspect,
+                         pip_share(size, aspect, self.W, self.H))
+        order = PIP_CORNERS_WIDE if aspect >= 1.0 else PIP_CORNERS_TALL
+        if self._tip is None:
+            self.pip_corner = order[0]
+            return pip_in_corner(base, order[0], R, fov, aspect)
+        current = self.pip_corner if self.pip_corner in order else order[0]
+        for corner in order:
+            panel = pip_in_corner(base, corner, R, fov, aspect)
+            keep = corner == current
+            clear = PIP_TIP_CLEARANCE * (1.0 if keep else 2.0)
+            if not pip_hides(panel, self._tip, c.position, fov, clear):
+                self.pip_corner = corner
+                return panel
+            if keep:
+                break  # (an earlier corner would hide it too: stay)
+        return pip_in_corner(base, current, R, fov, aspect)
+
+    def _screen_scale(self) -> float:
+        """Screen px per camera px of the camera view's picture, at least: the canvas's
+        drawing pixels (never more than the screen's) over the letterboxed image's."""
+        c = self.client.camera
+        if c.image_width <= 0 or c.image_height <= 0:
+            return 1.0
+        return min(c.image_width / self.W, c.image_height / self.H)
 
     def _camera_pose(self) -> ViewerPose:
         return camera_pose(self.camera, self.letterbox.fov_y(self.fovy))
@@ -243,11 +322,12 @@ class ClientView:
             self.image.visible = visible
 
     # -- the image stream ----------------------------------------------------------------
-    def offer(self, frame: np.ndarray, picture: np.ndarray | None = None) -> None:
-        """The newest camera frame (RGB, W x H, with its 2D overlays drawn) and the camera
-        view's picture of it (with the 3D overlays too), if there is one: the stream thread
-        sends one of them when this browser has taken the previous one (it asks for the
-        next with `want_frame`, with the depth the picture needs in a camera view)."""
+    def offer(self, frame: CameraFrame, picture: ScenePicture | None = None) -> None:
+        """The newest camera frame (its marks drawn at this browser's size when sent) and
+        the camera view's picture of it (with the 3D overlays too), if there is one: the
+        stream thread sends one of them when this browser has taken the previous one (it
+        asks for the next with `want_frame`, with the depth the picture needs in a camera
+        view)."""
         with self._cond:
             self._frame, self._picture = frame, picture
             self._frame_seq += 1
@@ -266,7 +346,8 @@ class ClientView:
 
     def _drawn_height(self, size: str) -> float:
         """[px] how tall the picture-in-picture panel of `size` is drawn on the canvas."""
-        return PIP_SIZES[size] * max(1, self.client.camera.image_height)
+        return pip_share(size, self._aspect(), self.W, self.H) * max(
+            1, self.client.camera.image_height)
 
     def wanted(self) -> tuple[bool, int] | None:
         """What this browser's next image needs of the loop: (depth image, display scale),
@@ -327,23 +408,29 @@ class ClientView:
             if rest > 0.0:  # a page that draws fast still gets the time to decode it
                 time.sleep(rest)
 
-    def _show(self, frame: np.ndarray, picture: np.ndarray | None = None) -> str | None:
+    def _show(self, frame: CameraFrame, picture: ScenePicture | None = None) -> str | None:
         """Send the image this browser shows now: "picture" (a camera view), "panel" (the
         picture-in-picture panel) or None (it shows none)."""
         with self._lock:
             mode, size = self.mode, self.pip_size
+            self._tip = frame.tip
+            moved = mode == "orbit" and size != "hidden" and pip_hides(
+                self.panel, frame.tip, self.client.camera.position, float(self.client.camera.fov),
+                PIP_TIP_CLEARANCE)
         if mode == "camera":
             if picture is None:  # a frame from before the camera view: the next has one
                 return None
-            self.picture.send(picture)
+            self.picture.send(picture.draw(self._screen_scale()))
             return "picture"
         if size == "hidden":
             return None
-        # The panel is drawn `share` of the canvas tall: send it at that size, not more.
+        if moved:  # the tip went behind the panel (a zoom, an orbit): another corner
+            self._follow_camera()
+        # The panel is drawn `share` of the canvas tall: send it at that size, not more,
+        # and its marks drawn at that size (lines LINE_PX wide on the canvas).
         drawn_h = self._drawn_height(size)
-        if drawn_h < 0.9 * frame.shape[0]:
-            h = max(16, int(math.ceil(drawn_h)))
-            w = max(16, int(round(h * self.W / self.H)))
-            frame = cv2.resize(frame, (w, h), interpolation=cv2.INTER_AREA)
-        self.image.image = frame
+        rows = frame.shape[0]
+        h = max(16, int(math.ceil(drawn_h))) if drawn_h < 0.9 * rows else rows
+        w = max(16, int(round(h * self.W / self.H))) if h != rows else frame.shape[1]
+        self.image.image = frame.marked((w, h), screen=max(1.0, drawn_h / h))
         return "panel"
