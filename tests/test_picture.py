@@ -12,6 +12,7 @@ from hvfc_viewer.app.picture_overlays import (
     Projector,
     draw_scene_overlays,
 )
+from hvfc_viewer.app.scene_nodes import FORCE_ARROW_SCALE
 from hvfc_viewer.rig.camera import PinholeCamera
 
 CAM = PinholeCamera.from_pose(np.array([0.5, 0.0, 1.5]), np.array([0.5, 0.0, 0.0]), 45.0,
@@ -36,7 +37,7 @@ def test_the_overlays_land_on_the_pixels_of_their_points():
                               F_side, target)
     assert close(out, CAM.pixel(x), ZETA_RGB)  # zeta, end-on: a dot on the tip
     assert close(out, CAM.pixel(target), TARGET_RGB)  # the target ball
-    mid = x + 0.5 * 0.015 * F_side  # half-way along the arrow (FORCE_ARROW_SCALE)
+    mid = x - 0.5 * FORCE_ARROW_SCALE * F_side  # half-way along the arrow (it ends at x)
     assert close(out, CAM.pixel(mid), FORCE_RGB)
     # nothing else drawn far from them
     assert out[:100, :100].max() == 0
@@ -46,17 +47,17 @@ def test_the_overlays_land_on_the_pixels_of_their_points():
 
 def test_an_overlay_behind_what_the_image_shows_is_not_drawn():
     x = np.array([0.45, 0.0, 0.0])
-    F_side = np.array([12.0, 0.0, 0.0])  # the arrow runs along +x, to the right
+    F_side = np.array([-12.0, 0.0, 0.0])  # the arrow, ending at x, starts on its right
     depth = floor_depth()
-    mid_u = CAM.pixel(x + 0.5 * 0.015 * F_side)[0]
+    mid_u = CAM.pixel(x - 0.5 * FORCE_ARROW_SCALE * F_side)[0]
     depth[:, int(mid_u / 2):] = 1.0  # something 0.5 m above the floor on the right half
     out = draw_scene_overlays(np.zeros((480, 640, 3), np.uint8), CAM, depth, x, F_side)
-    start = x + 0.2 * 0.015 * F_side
-    end = x + 0.8 * 0.015 * F_side
+    start = x - 0.2 * FORCE_ARROW_SCALE * F_side
+    end = x - 0.8 * FORCE_ARROW_SCALE * F_side
     assert close(out, CAM.pixel(start), FORCE_RGB)  # in front of the floor: drawn
     assert out[int(round(CAM.pixel(end)[1])), int(round(CAM.pixel(end)[0]))].max() == 0
     # the target ball under it too
-    target = np.array([0.62, 0.0, 0.0])
+    target = np.array([0.70, 0.0, 0.0])
     assert CAM.pixel(target)[0] > mid_u
     hidden = draw_scene_overlays(np.zeros((480, 640, 3), np.uint8), CAM, depth, x,
                                  0 * F_side, target)

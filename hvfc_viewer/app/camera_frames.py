@@ -14,7 +14,7 @@ import cv2
 import numpy as np
 
 from ..rig.camera import PinholeCamera
-from .picture_overlays import draw_marks, draw_scene_overlays, line_width
+from .picture_overlays import draw_marks, draw_scene_overlays, line_width, tip_ring
 
 PICTURES_KEPT = 4  # screen scales a picture keeps drawn (one per camera-view browser size)
 
@@ -36,15 +36,16 @@ class CameraFrame:
     def shape(self) -> tuple[int, ...]:
         return self.image.shape
 
-    def marked(self, size: tuple[int, int] | None = None, screen: float = 1.0) -> np.ndarray:
+    def marked(self, size: tuple[int, int] | None = None, screen: float = 1.0,
+               around: float = 0.0) -> np.ndarray:
         """The frame resized to `size` (w, h; None: as it is) with its marks drawn at that
-        size, `screen` screen px per pixel of it on the page."""
+        size, `screen` screen px per pixel of it on the page (`around`: draw_marks's)."""
         image = self.image
         if size is not None and (size[0], size[1]) != (image.shape[1], image.shape[0]):
             image = cv2.resize(image, size, interpolation=cv2.INTER_AREA)
         full_width = self.image.shape[1] * self.scale  # the camera's width [px]
         return draw_marks(image, self.p_meas, self.p_d, self.path,
-                          image.shape[1] / full_width, screen)
+                          image.shape[1] / full_width, screen, around)
 
 
 @dataclass
@@ -68,7 +69,8 @@ class ScenePicture:
         key = line_width(screen)
         with self._lock:
             if key not in self._drawn:
-                marked = self.frame.marked(screen=screen)
+                marked = self.frame.marked(screen=screen,
+                                           around=tip_ring(self.camera, self.x, screen))
                 self._drawn[key] = draw_scene_overlays(marked, self.camera, self.depth,
                                                        self.x, self.F_e, self.target,
                                                        self.push, screen)

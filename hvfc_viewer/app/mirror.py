@@ -25,6 +25,7 @@ from .scene_nodes import Overlays, add_highlights, add_robot, add_stage, pose_ro
 
 GIZMO_SCALE = 0.3  # [m] the gizmo's arrows: as long as a link, so that it is found
 GIZMO_HINT = "drag the arrows: push {link}"
+HINT_OFFSET = np.array([0.0, 0.0, 1.1 * GIZMO_SCALE])  # [m] the hint, above the gizmo
 
 
 def surface_hit(surface: SurfaceConfig, origin, direction,
@@ -72,9 +73,8 @@ class SceneMirror:
         self.gizmo = scene.add_transform_controls("/gizmo", scale=GIZMO_SCALE, line_width=4.0,
                                                   disable_rotations=True, position=grab)
         # its hint beside it, and the pushed link lit while the push lasts (its force in N)
-        self._hint = scene.add_label("/gizmo/hint", GIZMO_HINT.format(link="panda_link5"),
-                                     position=(0.0, 0.0, 0.5 * GIZMO_SCALE),
-                                     anchor="bottom-center")
+        self._hint = scene.add_label("/gizmo_hint", GIZMO_HINT.format(link="panda_link5"),
+                                     position=grab + HINT_OFFSET, anchor="bottom-center")
         self._highlights = add_highlights(scene, plant.model)
         model = plant.model
         self._coms = {name: (model.body(name).id, model.body_ipos[model.body(name).id].copy())
@@ -90,6 +90,7 @@ class SceneMirror:
             self.overlays.show(s.x, s.F_e, s.zeta, s.p_d, s.surface_offset)
             if pub.grab_point is not None and not dragging:
                 self.gizmo.position = pub.grab_point
+                self._hint.position = pub.grab_point + HINT_OFFSET
             push = np.linalg.norm(pub.spring_force) > 1e-9
             self._push.visible = bool(push)
             if push and pub.grab_point is not None:

@@ -25,7 +25,7 @@ import cv2
 import numpy as np
 
 from ..rig.camera import PinholeCamera
-from .scene_nodes import FORCE_ARROW_SCALE, FORCE_RGB, PUSH_RGB, TARGET_RGB, TIP_RGB, ZETA_RGB
+from .scene_nodes import FORCE_RGB, PUSH_RGB, TARGET_RGB, TIP_RGB, ZETA_RGB, force_arrow
 
 OCCLUSION_SLACK = 0.02  # [m] an overlay point this far behind the depth shown still counts
 SEGMENT_SAMPLES = 24  # points along a segment tested against the depth
@@ -36,6 +36,7 @@ CROSS_RGB, RING_RGB, TRAIL_RGB = (255, 220, 0), (40, 230, 40), (10, 10, 10)
 LINE_PX = 2.0  # every line's width
 DOT_PX = 3.0  # zeta's dot (radius)
 RING_MIN_PX = 7.0  # the detection's ring (radius), at least
+TIP_RING_MIN_PX = DOT_PX + 2.0 * LINE_PX  # the tip ball's ring (the camera view), at least
 DETECTION_RADIUS = 14.0  # [camera px, full resolution]: outside the tip ball (~8 px)
 CROSS_ARM_PX = 7.0  # the cross's arms, from a gap as wide as the ring
 HEAD_PX = (8.0, 5.0)  # an arrowhead's length and half-width
@@ -79,11 +80,12 @@ def _r(radius: float) -> int:
 
 
 def draw_marks(image: np.ndarray, p_meas, p_d, path, scale: float = 1.0,
-               screen: float = 1.0) -> np.ndarray:
+               screen: float = 1.0, around: float = 0.0) -> np.ndarray:
     """The image with the 2D marks of one state (pixels of the camera's full resolution:
     the detection p_meas (None: none), the target p_d, the tip's recent path), the image
     being `scale` of that resolution (0.5: half as wide) and drawn `screen` screen px per
-    image px on the page. Copies the image."""
+    image px on the page; the detection's ring outside a ring of radius `around` [image
+    px] on it (the tip ball's, in the camera view). Copies the image."""
     out = image.copy()
     px = 1.0 / screen  # [image px] per screen px
     width = line_width(screen)
@@ -95,7 +97,7 @@ def draw_marks(image: np.ndarray, p_meas, p_d, path, scale: float = 1.0,
         pts = np.round(at(np.asarray(path, float)) * SUB).astype(np.int32)
         cv2.polylines(out, [pts.reshape(-1, 1, 2)], False, TRAIL_RGB, width, cv2.LINE_AA,
                       shift=SHIFT)
-    ring = max(RING_MIN_PX * px, DETECTION_RADIUS * scale)
+    ring = max(RING_MIN_PX * px, DETECTION_RADIUS * scale, around + 2.0 * LINE_PX * px)
     if p_meas is not None:
         cv2.circle(out, _pt(at(p_meas)), _r(ring), RING_RGB, width, cv2.LINE_AA, shift=SHIFT)
     c = at(p_d)
@@ -167,6 +169,12 @@ def draw_segment(out: np.ndarray, proj: Projector, a, b, rgb, thickness: int = 2
                 cv2.line(out, _pt(q), _pt(w), rgb, thickness, cv2.LINE_AA, shift=SHIFT)
 
 
+def tip_ring(camera: PinholeCamera, x, screen: float = 1.0) -> float:
+    """[image px] the radius of the tip ball's ring at tip x [m] in the camera view's
+    picture (full resolution, `screen` screen px per image px)."""
+    return max(Projector(camera, None).radius(x, TIP_RADIUS), TIP_RING_MIN_PX / screen)
+
+
 def draw_scene_overlays(image: np.ndarray, camera: PinholeCamera, depth: np.ndarray | None,
                         x, F_e, target=None, push=None, screen: float = 1.0) -> np.ndarray:
     """The image (the camera's full resolution) with the overlays of one state: the tip at
@@ -183,16 +191,15 @@ def draw_scene_overlays(image: np.ndarray, camera: PinholeCamera, depth: np.ndar
                    3.0 * px)), TARGET_RGB, -1, cv2.LINE_AA, shift=SHIFT)
     F_e = np.asarray(F_e, float)
     if np.linalg.norm(F_e) > 1e-6:
-        draw_segment(out, proj, x, x + FORCE_ARROW_SCALE * F_e, FORCE_RGB, width, True, screen)
+        draw_segment(out, proj, *force_arrow(x, F_e), FORCE_RGB, width, True, screen)
     if push is not None:
         grab, force = (np.asarray(c, float) for c in push)
         if np.linalg.norm(force) > 1e-9:
             draw_segment(out, proj, grab, grab + PUSH_ARROW_SCALE * force, PUSH_RGB, width,
                          True, screen)
-    if proj.visible(x):  # last: on top of the arrows that start there
+    if proj.visible(x):  # last: on top of the arrows that end there
         p = proj.pixel(x)
-        dot = DOT_PX * px
-        tip = max(proj.radius(x, TIP_RADIUS), dot + 2.0 * LINE_PX * px)
+        dot, tip = DOT_PX * px, tip_ring(camera, x, screen)
         cv2.circle(out, _pt(p), _r(tip), TIP_RGB, width, cv2.LINE_AA, shift=SHIFT)
         cv2.circle(out, _pt(p), _r(dot), ZETA_RGB, -1, cv2.LINE_AA, shift=SHIFT)
     return out

@@ -27,9 +27,18 @@ from ..rig.world import FINGERS, VISUAL_LINKS
 VIEW_POSITION = np.array([1.25, -1.75, 1.25])  # [m] the pages' initial viewpoint
 VIEW_LOOK_AT = np.array([0.15, 0.20, 0.50])
 # The F_e arrow: long and thick enough to stand out of the hand in the pages' first view
-# (at 8 N it reaches 0.24 m from the tip, past the gripper's 0.1 m)
+# (at 8 N it reaches 0.24 m above the tip, past the gripper's 0.1 m)
 FORCE_ARROW_SCALE = 0.03  # [m/N]
 FORCE_SHAFT, FORCE_HEAD = 0.007, (0.018, 0.04)  # [m] shaft radius; head radius, length
+
+
+def force_arrow(x: np.ndarray, F_e: np.ndarray) -> np.ndarray:
+    """The F_e arrow's (start, end) [m]: F_e, the tool's force on the surface, points into
+    it; drawn so (head at the tip x) it stands above the surface, not under it."""
+    x = np.asarray(x, float)
+    return np.array([x - FORCE_ARROW_SCALE * np.asarray(F_e, float), x])
+
+
 # The overlays' colours, one per mark (the camera view's picture draws them alike:
 # picture_overlays, whose LEGEND names them)
 TARGET_RGB, TIP_RGB, ZETA_RGB = (255, 220, 0), (230, 20, 20), (60, 140, 255)
@@ -182,5 +191,5 @@ class Overlays:
         self._target.visible = target is not None
         if target is not None:
             self._target.position = target
-        self._force.points = np.array([[x, x + FORCE_ARROW_SCALE * F_e]])
+        self._force.points = np.array([force_arrow(x, F_e)])
         self._zeta.points = np.array([[self.camera.position, x + ZETA_LENGTH * zeta]])
