@@ -208,21 +208,19 @@ def test_a_non_finite_command_is_never_sent_and_is_reported():
     reference = run(sc, vision="project", duration=1.501)
     loop = Loop.from_scenario(sc, vision="project")
     try:
-        real = loop.plant.wrist_force
+        force = loop.plant.wrist_sensor()[1][0]  # the F/T force's address in sensordata
         for _ in range(500):
             loop.tick()
-        calls = {"n": 0}
 
-        def broken():
-            calls["n"] += 1
-            return np.full(3, np.nan) if calls["n"] <= 5 else real()
-
-        loop.plant.wrist_force = broken
-        held = loop.guard.last.copy()
-        loop.tick()
-        np.testing.assert_array_equal(loop.log.arrays()["tau"][-1], held)
-        for _ in range(1000):
+        def broken_tick():  # the wrist sensor reads NaN for this tick
+            loop.plant.data.sensordata[force:force + 3] = np.nan
             loop.tick()
+
+        held = loop.guard.last.copy()
+        broken_tick()
+        np.testing.assert_array_equal(loop.log.arrays()["tau"][-1], held)
+        for k in range(1000):
+            broken_tick() if k < 4 else loop.tick()
         a = loop.log.arrays()
         assert loop.guard.rejected == 5 and loop.snapshot().refused_commands == 5
         assert np.isnan(a["tau_cmd"][500:505]).any(axis=1).all()

@@ -128,6 +128,18 @@ def test_image_jacobian_matches_finite_differences(plant):
         assert np.linalg.norm(np.cross(ray, x - cam.position)) < 1e-9
 
 
+def tool_contact_force(plant: Plant) -> np.ndarray:
+    """Summed contact force the environment applies to the hand subtree [N, world]."""
+    m = plant.model
+    hand = m.body(HAND).id
+    hand_subtree = {hand} | {i for i in range(m.nbody) if m.body_parentid[i] == hand}
+    total = np.zeros(3)
+    for bid, f, _ in plant.contact_forces():
+        if bid in hand_subtree:
+            total += f
+    return total
+
+
 @pytest.mark.parametrize("rpy", [(0.0, 0.0, 0.0), (-6.0, 8.0, 0.0)], ids=["flat", "inclined"])
 def test_wrist_force_matches_contact_force(robot, rpy):
     # a critically damped contact, so that the open-loop push below is at rest in 1.5 s (the
@@ -139,7 +151,7 @@ def test_wrist_force_matches_contact_force(robot, rpy):
         assert plant.in_contact()
         n = scene.surface.normal
         F_e = plant.wrist_force()
-        F_contact = -plant.tool_contact_force()  # the tool's force on the surface
+        F_contact = -tool_contact_force(plant)  # the tool's force on the surface
         np.testing.assert_allclose(F_e, F_contact, atol=0.05)
         assert F_e @ n < -9.0  # into the surface
         assert np.linalg.norm(F_e) == pytest.approx(10.0, abs=0.3)

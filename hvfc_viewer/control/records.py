@@ -103,12 +103,19 @@ LAW_INPUTS = _record(("t",), ("dt",), ("q", NQ), ("dq", NQ), ("M", (NQ, NQ)), ("
                      ("f_ref",), ("tau_e", NQ), ("zeta", 3), ("q_d", NQ))
 
 
+# The simulated plant's wrist sensor as the simulated tick reads it off MjData's sensordata
+# (rig/plant.py `Plant.wrist_force`): the addresses of the flange's force sensor and of the
+# accelerometer at the hand's centre of mass, and the hand's mass [kg]
+PLANT_SENSORS = _record(("force_adr",), ("acc_adr",), ("hand_mass",))
+
 # The compiled step's parameters, one record: the law (LAW_* of layout.py), its gains and
 # the camera, the force reference's, the safety layer's and the extended law's parameters,
-# and the torque guard's: the torque limits [N m] and the largest change per tick [N m]
+# the torque guard's: the torque limits [N m] and the largest change per tick [N m]; and the
+# simulated plant's wrist sensor (read only by `step.simulated_step`)
 CONTROLLER_PARAMS = _record(("law",), ("gains", GAINS), ("camera", CAMERA),
                             ("force", FORCE_PARAMS), ("safety", SAFETY_PARAMS),
-                            ("extended", EXTENDED_PARAMS), ("limits", NQ), ("max_delta",))
+                            ("extended", EXTENDED_PARAMS), ("limits", NQ), ("max_delta",),
+                            ("plant", PLANT_SENSORS))
 
 # The compiled step's state, one record: the controller's, the safety layer's, and the
 # torque guard's last torque [N m] (`TorqueGuard.last` is a view of it)
@@ -134,6 +141,10 @@ TOOL_AXIS = _record(("axis", 3), ("J_w", (3, NQ)))
 # the law compute it.
 TICK = _record(("meas", MEASUREMENTS), ("refs", REFERENCES), ("tool", TOOL_AXIS),
                ("k_s",), ("k_f",), ("law", LAW_TERMS))
+
+# The controller's records in one buffer, the simulated tick's one argument for them: the
+# tick, the parameters, the state (sim/controller.py keeps each as a view of its part)
+CONTROLLER = _record(("tick", TICK), ("params", CONTROLLER_PARAMS), ("state", STEP_STATE))
 
 # The run's log, one row per tick (sim/log.py: its columns; the step writes the fields from
 # q to safety, the loop the others): the time [s]; the state and measurements the

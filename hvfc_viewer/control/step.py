@@ -41,7 +41,7 @@ from .layout import (
     N_LIMITS,
     NQ,
 )
-from .records import CONTROLLER_PARAMS, LAW_INPUTS, LOG_ROW, STEP_STATE, TICK
+from .records import CONTROLLER, CONTROLLER_PARAMS, LAW_INPUTS, LOG_ROW, STEP_STATE, TICK
 from .safety import count_limits, reflexes, safe_stop, stop_torque, update_reflex
 
 _OPTS = KERNEL_OPTS
@@ -184,15 +184,9 @@ def _extended_terms(J, M, x, dq, t, P, S, f_ref):
     axis_hold_torque(xp, M, J, t.tool.J_w, t.tool.axis, dq, o.Lambda, o.tau)
 
 
-@njit(_STEP_SIG, **_OPTS)
-def controller_step(J, M, C, dJ, g, x, q, dq, tick, params, state, row):
-    """One tick's control with a built-in law (see the module's docstring). `tick` holds
-    the tick's measurements and references (`meas.seen`: the latest camera frame shows the
-    marker; `refs.dp_d` [px/s] the target's image velocity; `tool` the tool's axis and
-    angular Jacobian, read only by the extended law); the law's terms go into its `law`,
-    the tick's record into `row`. Returns whether the guard refused a non-finite command."""
-    t, P, S = tick.view(TICK)[0], params.view(CONTROLLER_PARAMS)[0], \
-        state.view(STEP_STATE)[0]
+@njit(**_OPTS)
+def _control(J, M, C, dJ, g, x, q, dq, t, P, S, row):
+    """The tick's control with a built-in law, from its records (`controller_step`)."""
     c = S.controller
     f_ref = _references(J, x, dq, t, P, S)
     law_id = int(P.law)
@@ -204,6 +198,63 @@ def controller_step(J, M, C, dJ, g, x, q, dq, tick, params, state, row):
     if law_id == LAW_EXTENDED:  # HVFC plus its terms (extended.py)
         _extended_terms(J, M, x, dq, t, P, S, f_ref)
     return _after_law(J, M, g, x, q, dq, t, P, S, row)
+
+
+@njit(_STEP_SIG, **_OPTS)
+def controller_step(J, M, C, dJ, g, x, q, dq, tick, params, state, row):
+    """One tick's control with a built-in law (see the module's docstring). `tick` holds
+    the tick's measurements and references (`meas.seen`: the latest camera frame shows the
+    marker; `refs.dp_d` [px/s] the target's image velocity; `tool` the tool's axis and
+    angular Jacobian, read only by the extended law); the law's terms go into its `law`,
+    the tick's record into `row`. Returns whether the guard refused a non-finite command."""
+    t, P, S = tick.view(TICK)[0], params.view(CONTROLLER_PARAMS)[0], \
+        state.view(STEP_STATE)[0]
+    return _control(J, M, C, dJ, g, x, q, dq, t, P, S, row)
+
+
+@njit(**_OPTS)
+def _plant_readings(x, sensordata, ft_xmat, t, P, row):
+    """The simulated plant's measurements, as the simulator has them (ideal sensors): F_e
+    [N, world] off the wrist sensor (rig/plant.py `Plant.wrist_force`'s arithmetic: the
+    flange's force less the hand's m (a - g), turned into the world), into `t.meas.F_e`;
+    the row's truth columns (F_e, tau_e as measured, the tip's true pixel by eq. 2, the
+    latest detection or NaN)."""
+    ps, m, r = P.plant, t.meas, row.view(LOG_ROW)[0]
+    fa, aa, mass = int(ps.force_adr), int(ps.acc_adr), ps.hand_mass
+    f0 = sensordata[fa] - mass * sensordata[aa]
+    f1 = sensordata[fa + 1] - mass * sensordata[aa + 1]
+    f2 = sensordata[fa + 2] - mass * sensordata[aa + 2]
+    R = ft_xmat  # (9,) row-major: the sensor frame's axes in the world
+    m.F_e[0] = R[0] * f0 + R[1] * f1 + R[2] * f2
+    m.F_e[1] = R[3] * f0 + R[4] * f1 + R[5] * f2
+    m.F_e[2] = R[6] * f0 + R[7] * f1 + R[8] * f2
+    for i in range(3):
+        r.F_e_true[i] = m.F_e[i]
+    for k in range(NQ):
+        r.tau_e_true[k] = m.tau_e[k]
+    cR, ct = P.camera.R, P.camera.t  # p = (R x + t) / z (rig/camera.py `pixel`)
+    x0, x1, x2 = x[0], x[1], x[2]
+    z = cR[2, 0] * x0 + cR[2, 1] * x1 + cR[2, 2] * x2 + ct[2]
+    r.p_true[0] = (cR[0, 0] * x0 + cR[0, 1] * x1 + cR[0, 2] * x2 + ct[0]) / z
+    r.p_true[1] = (cR[1, 0] * x0 + cR[1, 1] * x1 + cR[1, 2] * x2 + ct[1]) / z
+    seen = m.seen > 0.0
+    r.p_meas[0] = m.p[0] if seen else np.nan
+    r.p_meas[1] = m.p[1] if seen else np.nan
+
+
+@njit(f"boolean({_A2}, {_A2}, {_A2}, {_A2}, {_A1}, {_A1}, {_A1}, {_A1}, {_A1}, {_A1}, "
+      f"{_A1}, {_A1})", **_OPTS)
+def simulated_step(J, M, C, dJ, g, x, q, dq, sensordata, ft_xmat, controller, row):
+    """One tick on the simulated plant with ideal sensors, in one call: F_e read off the
+    plant's wrist sensor (`sensordata` and the sensor frame's rotation `ft_xmat`, views of
+    MjData), the row's truth columns, then `controller_step`'s control. `controller` is a
+    CONTROLLER buffer (its tick's `meas.tau_e` the plant's exact tau_e, written by the
+    caller; `meas.p`, `meas.seen` and `refs` as for `controller_step`). Returns whether
+    the guard refused a non-finite command."""
+    rec = controller.view(CONTROLLER)[0]
+    t, P, S = rec.tick, rec.params, rec.state
+    _plant_readings(x, sensordata, ft_xmat, t, P, row)
+    return _control(J, M, C, dJ, g, x, q, dq, t, P, S, row)
 
 
 @njit(f"void({_A2}, {_A1}, {_A1}, {_A1}, {_A1}, {_A1}, {_A1})", **_OPTS)

@@ -36,7 +36,6 @@ from .world import (
     GROUP_MARKER,
     GROUP_VISUAL,
     GROUP_WORLD,
-    HAND,
     MARKER,
     SURFACE,
     TOOL_SITE,
@@ -103,7 +102,6 @@ class Plant(CameraRenders):
                              else mujoco.MjData(self.render_model))
         m = self.model
         self.dt = float(m.opt.timestep)
-        self._hand = m.body(HAND).id
         self._tool_site = m.site(TOOL_SITE).id
         self._ft_site = m.site(FT_SITE).id
         self._force_adr = m.sensor_adr[m.sensor("ft_force").id]
@@ -266,6 +264,13 @@ class Plant(CameraRenders):
         return self.model.body(bid).name, f.copy(), point
 
     # -- sensors -------------------------------------------------------------------------
+    def wrist_sensor(self) -> tuple[tuple[np.ndarray, np.ndarray], tuple[int, int, float]]:
+        """The wrist sensor as a compiled tick reads it: (MjData's sensordata, the sensor
+        frame's rotation (9,)), live views for the plant's life; (the force's and the hand
+        accelerometer's addresses in sensordata, the hand's mass [kg]) (`wrist_force`)."""
+        v = self._v
+        return (v.sensordata, v.ft_xmat), (v.force_adr, v.acc_adr, v.hand_mass)
+
     def tool_position(self) -> np.ndarray:
         """Q in the world [m], as of the last computed kinematics."""
         return self.data.site_xpos[self._tool_site].copy()
@@ -312,30 +317,22 @@ class Plant(CameraRenders):
                 out.append((b1, -on_b2, points[i].copy()))
         return out
 
-    def tool_contact_force(self) -> np.ndarray:
-        """Summed contact force the environment applies to the hand subtree [N, world]."""
-        hand_subtree = {self._hand} | {i for i in range(self.model.nbody)
-                                       if self.model.body_parentid[i] == self._hand}
-        total = np.zeros(3)
-        for bid, f, _ in self.contact_forces():
-            if bid in hand_subtree:
-                total += f
-        return total
-
-    def external_torque(self) -> np.ndarray:
-        """tau_e [Nm]: joint torques of the contacts on the robot plus the disturbance."""
+    def external_torque(self, out: np.ndarray | None = None) -> np.ndarray:
+        """tau_e [Nm]: joint torques of the contacts on the robot plus the disturbance
+        (into `out` if given: the compiled tick's record)."""
         m, d, v = self.model, self.data, self._v
+        tau = np.empty(m.nv) if out is None else out
         if not d.ncon:
-            tau = np.zeros(m.nv)
+            tau[:] = 0.0
         elif v.point_contacts and not (d.ne or d.nf or d.nl):
             # Every constraint row is a contact's (no equality, friction-loss or joint-limit
             # row is active), every contact touches the robot (the world's geoms are all on
             # the world body, which does not collide with itself) and every row is a force
             # row: the constraint torque J^T f is the contacts' (equal to _contact_torque to
             # ~1e-15, tests/test_rig.py).
-            tau = v.qfrc_constraint.copy()
+            tau[:] = v.qfrc_constraint
         else:
-            tau = self._contact_torque()
+            tau[:] = self._contact_torque()
         if self._disturbance is not None:
             bid = self._disturbance[0]
             xfrc = d.xfrc_applied[bid]
@@ -367,28 +364,29 @@ class Plant(CameraRenders):
             tau = tau_i if tau is None else tau + tau_i
         return np.zeros(v.nv) if tau is None else tau
 
-    def in_contact(self) -> bool:
-        """Whether the marker touches the surface (the simulator's truth)."""
+    def contact_truth(self) -> tuple[bool, bool]:
+        """(whether the marker touches the surface, whether any other part of the robot
+        touches the world, the surface or the floor: a collision the task did not ask for),
+        the simulator's truth, in one pass over the contacts."""
         d = self.data
         if d.ncon == 0:
-            return False
-        a, b = self._contact_pair
-        geoms = d.contact.geom.tolist()  # [geom1, geom2] per contact
-        return [a, b] in geoms or [b, a] in geoms
+            return False, False
+        body, robot, marker = self._v.geom_body, self._robot_bodies, self._marker_geom
+        (a, b), touch, link = self._contact_pair, False, False
+        for g1, g2 in d.contact.geom.tolist():
+            if marker == g1 or marker == g2:
+                touch = touch or (g1 == a and g2 == b) or (g1 == b and g2 == a)
+            elif (body[g1] in robot) != (body[g2] in robot):
+                link = True
+        return touch, link
+
+    def in_contact(self) -> bool:
+        """Whether the marker touches the surface (`contact_truth`)."""
+        return self.contact_truth()[0]
 
     def link_contact(self) -> bool:
-        """Whether any part of the robot but the marker touches the world (the surface or
-        the floor): a collision the task did not ask for (the simulator's truth)."""
-        d = self.data
-        if d.ncon == 0:
-            return False
-        body, robot, marker = self._v.geom_body, self._robot_bodies, self._marker_geom
-        for g1, g2 in d.contact.geom.tolist():
-            if marker in (g1, g2):
-                continue
-            if (body[g1] in robot) != (body[g2] in robot):
-                return True
-        return False
+        """Whether another part of the robot touches the world (`contact_truth`)."""
+        return self.contact_truth()[1]
 
     def close(self) -> None:
         self.close_renderers()

@@ -19,10 +19,10 @@ import numpy as np
 
 from ..control import layout as lay
 from ..control.api import Law, LawInputs, check_result
-from ..control.compiled import controller_step, finish_law, prepare_law
+from ..control.compiled import controller_step, finish_law, prepare_law, simulated_step
 from ..control.law import TorqueGuard
 from ..control.laws import BUILTIN_LAWS, resolve_law
-from ..control.records import CONTROLLER_PARAMS, STEP_STATE, TICK, Packed
+from ..control.records import CONTROLLER, Packed
 from ..control.safety import stop_law_error, stop_unstable
 from ..rig.camera import PinholeCamera
 from ..rig.robot import TORQUE_LIMITS, TORQUE_RATE_LIMIT, DynamicsTerms, PandaModel
@@ -45,9 +45,11 @@ class Controller:
                  dt: float, note: Note, law: str | None = None) -> None:
         self.scenario, self.model, self.camera, self.dt = scenario, model, camera, dt
         self._note: Note = lambda kind, **data: None  # the start is noted by the loop
-        self._params = Packed(CONTROLLER_PARAMS)  # the compiled step's parameters, ...
-        self._state = Packed(STEP_STATE)  # its state, ...
-        self._tick = Packed(TICK)  # and the tick it is given
+        # the compiled step's records in one buffer: the tick it is given, its parameters,
+        # its state (each a Packed view of its part)
+        self._records = Packed(CONTROLLER)
+        self._tick, self._params, self._state = (self._records.part(name)
+                                                 for name in ("tick", "params", "state"))
         self._params.part("camera").buf[:] = camera.packed
         self._set_force_params(scenario.force)
         self._params.part("safety").buf[:] = scenario.safety.packed(
@@ -226,6 +228,35 @@ class Controller:
     def first_sight(self) -> None:
         """The marker seen for the first time: servoing starts at once (w = 1)."""
         self._state.fields.controller.w = 1.0
+
+    def use_plant_sensors(self, force_adr: int, acc_adr: int, hand_mass: float) -> None:
+        """The simulated plant's wrist sensor (its force and accelerometer addresses in
+        MjData's sensordata, the hand's mass [kg]), for `step_simulated`."""
+        f = self._params.part("plant").fields
+        f.force_adr, f.acc_adr, f.hand_mass = force_adr, acc_adr, hand_mass
+
+    @property
+    def tau_e_input(self) -> np.ndarray:
+        """The tick's tau_e [N m] (a view of the TICK record), for `step_simulated`'s
+        caller to write the plant's exact tau_e into."""
+        return self._inputs_views[2]
+
+    def step_simulated(self, terms: DynamicsTerms, q, dq, p, seen: bool, p_d, dp_d,
+                       sensors: tuple[np.ndarray, np.ndarray], row: np.ndarray) -> np.ndarray:
+        """`step` for a built-in law on the simulated plant with ideal sensors, in one
+        compiled call (`control.compiled.simulated_step`): F_e read off the plant's wrist
+        sensor (`sensors`: MjData's sensordata and the sensor frame's rotation), tau_e as
+        written into `tau_e_input`, the row's truth columns written too."""
+        v_p, _, _, v_p_d, v_dp_d = self._inputs_views
+        v_p[:], v_p_d[:], v_dp_d[:] = p, p_d, dp_d
+        self._seen[()] = seen
+        if self._law_id == lay.LAW_EXTENDED:
+            self._axis[:], self._J_w[:] = self.model.tool_axis_terms()
+        sensordata, ft_xmat = sensors
+        if simulated_step(terms.J, terms.M, terms.C, terms.dJ, terms.g, terms.x, q, dq,
+                          sensordata, ft_xmat, self._records.buf, row):
+            self.guard.rejected += 1
+        return row[TAU]
 
     def _write_tick(self, p, seen: bool, F_e, tau_e, p_d, dp_d) -> None:
         """The tick's measurements and references into the step's TICK record."""

@@ -33,26 +33,25 @@ from ..rig.camera import PinholeCamera
 from ..rig.device import DeviceError, Robot
 from ..rig.plant import Plant
 from ..rig.reach import TargetAdmission
-from ..rig.robot import TOOL_OFFSET, TOOL_PARENT_FRAME, PandaModel
+from ..rig.robot import PandaModel
 from ..rig.sim_robot import SimRobot
 from .backends import build_loop
 from .controller import Controller
 from .events import RunLog, TickTimes
 from .faults import surface_velocity
 from .log import ROW_WIDTH, column
+from .loop_summary import ellipse_dict, meta_of, snapshot_of
 from .real_rig import RealRig
 from .scenario import Scenario
 from .sensing import READOUTS, VISION_MODES, WINDOW_PX, Sensing
-from .snapshot import LIMIT_NAMES, Snapshot
+from .snapshot import Snapshot
 
 __all__ = ["READOUTS", "VISION_MODES", "WINDOW_PX", "Loop"]
 
 Command = Callable[["Loop"], None]
 _STILL = np.zeros(2)  # [px/s] a fixed target's velocity
-(_T, _P_MEAS, _P_TRUE, _Q, _P_D, _F_E, _F_D, _TAU_H, _TAU, _ZETA, _V, _CONTACT, _W, _SAFETY,
- _F_E_TRUE, _TAU_E_TRUE, _SURFACE, _LINK_CONTACT) = (
-    column(k) for k in ("t", "p_meas", "p_true", "q", "p_d", "F_e", "F_d", "tau_h", "tau",
-                        "zeta", "V", "contact", "w", "safety", "F_e_true", "tau_e_true",
+(_T, _P_MEAS, _P_TRUE, _F_E_TRUE, _TAU_E_TRUE, _CONTACT, _SURFACE, _LINK_CONTACT) = (
+    column(k) for k in ("t", "p_meas", "p_true", "F_e_true", "tau_e_true", "contact",
                         "surface_offset", "link_contact"))
 
 
@@ -87,6 +86,10 @@ class Loop:
             self.arm, plant, model, camera, scenario.scene.q0,
             start=lambda q, dq: self._start(q, dq, note=True), stop=self._robot_stopped,
             safe_stop=self._safe_stop)
+        # the simulated plant with ideal sensors: a built-in law's tick in one compiled call
+        self._sensors = plant.wrist_sensor()[0] if self.simulated and sensing.ideal else None
+        if self.simulated:
+            controller.use_plant_sensors(*plant.wrist_sensor()[1])
         self.steps = 0
         self.reset(note=False)
         self._note_start()
@@ -155,7 +158,7 @@ class Loop:
                 self.set_target_pixel(*self.target(self.plant.time))
             return
         self.ellipse = ellipse
-        self.note("ellipse", **_ellipse_dict(ellipse))
+        self.note("ellipse", **ellipse_dict(ellipse))
 
     def set_marker_hidden(self, hidden: bool) -> None:
         """Hide the marker from the camera (an occlusion, as `[[occlusion]]` makes one)
@@ -187,7 +190,7 @@ class Loop:
         self.note("law", law=self.law_name)
         self.note("gains", **self.gains.as_dict())
         self.note("start", f_d=self.f_d, pixel=self.p_d_fixed.tolist(),
-                  ellipse=None if self.ellipse is None else _ellipse_dict(self.ellipse))
+                  ellipse=None if self.ellipse is None else ellipse_dict(self.ellipse))
 
     # -- state ---------------------------------------------------------------------------
     def reset(self, note: bool = True) -> None:
@@ -281,6 +284,9 @@ class Loop:
                 self._apply_disturbances(t)
             if sc.surface_motions:
                 self._move_surface(t)
+        if self._sensors is not None and controller.compiled:
+            self._tick_simulated(plant, controller)
+            return
         try:
             state = arm.read()
         except DeviceError as exc:
@@ -319,11 +325,40 @@ class Loop:
         row[_P_TRUE] = p_true
         row[_F_E_TRUE] = F_true
         row[_TAU_E_TRUE] = tau_true
+        self._ticked(row, terms, frame, p_meas, failed)
+
+    def _tick_simulated(self, plant: Plant, controller: Controller) -> None:
+        """`tick` on the simulated plant with ideal sensors and a built-in law: F_e off the
+        wrist sensor, the law, safety, guard and the row in one compiled call; tau_e, the
+        camera's frames, the physics step and the contact's truth around it."""
+        data, sensing, compute = plant.data, self.sensing, self.compute
+        t, q, dq = float(data.time), data.qpos.copy(), data.qvel.copy()
+        began, began_cpu = time.perf_counter(), compute.cpu_start()
+        terms = self.robot.terms(q, dq)
+        plant.external_torque(out=controller.tau_e_input)
+        frame, p_meas, seen, first = sensing.look_at(t, terms.x)
+        if first:
+            controller.first_sight()
+        p_d = self.target(t)
+        dp_d = self.target_velocity(t) if self.ellipse is not None else _STILL
+        p = sensing.p_last if sensing.p_last is not None else p_d  # no sight yet: no vision
+        log = self.runlog.log
+        row = log.next_row() if log is not None else self._row
+        tau = controller.step_simulated(terms, q, dq, p, seen, p_d, dp_d, self._sensors, row)
+        compute.add(time.perf_counter() - began, began_cpu)
+        self.arm.write(tau)
+        self._after_write(row)
+        row[_T] = t
+        self._ticked(row, terms, frame, p_meas, None)
+
+    def _ticked(self, row, terms, frame, p_meas, failed: str | None) -> None:
+        """The tick done: its state kept for `snapshot`, a robot's error or a new safe stop
+        noted."""
         self.steps += 1
         self._tick_state = (row, terms, frame, p_meas)
         if failed is not None:
             self._robot_stopped(failed)
-        if controller.stopped and not self._stopped_seen:
+        if self.controller.stopped and not self._stopped_seen:
             self._stopped_seen = True
             self.note("safe_stop", reason=self.safety_reason)
 
@@ -346,8 +381,7 @@ class Loop:
             if plant.unstable is not None and self.controller.stop_unstable():
                 self._stopped_seen = True  # the plant froze: never a silent reset
                 self.note("safe_stop", reason=self.safety_reason, detail=plant.unstable)
-            row[_CONTACT] = plant.in_contact()
-            row[_LINK_CONTACT] = plant.link_contact()
+            row[_CONTACT], row[_LINK_CONTACT] = plant.contact_truth()
             row[_SURFACE] = plant.surface_offset() if self.scenario.surface_motions else 0.0
         else:  # a real robot: no truth of contact; the page's view of its posture
             self.rig.after_write()
@@ -356,43 +390,8 @@ class Loop:
 
     def snapshot(self) -> Snapshot | None:
         """A summary of the last tick (built on demand, so the 1 kHz tick stays lean)."""
-        if self._tick_state is None:
-            return None
-        row, terms, frame, p_meas = self._tick_state
-        bits = int(row[_SAFETY])
-        return Snapshot(
-            t=float(row[_T]), q=row[_Q].copy(), p_meas=None if p_meas is None else p_meas.copy(),
-            p_true=row[_P_TRUE].copy(), p_d=row[_P_D].copy(), F_e=row[_F_E].copy(),
-            F_d=row[_F_D].copy(), tau_h=row[_TAU_H].copy(), tau=row[_TAU].copy(),
-            zeta=row[_ZETA].copy(), V=float(row[_V]), x=terms.x,
-            in_contact=self.controller.in_contact,
-            frame_index=-1 if frame is None else frame.index, law=self.law_name,
-            gains=self.gains, f_d=self.f_d, refused_commands=self.guard.rejected,
-            vision_weight=float(row[_W]),
-            safety_active=tuple(name for name, k in LIMIT_NAMES.items() if bits & (1 << k)),
-            stopped=self.stopped, safety_reason=self.safety_reason,
-            surface_offset=row[_SURFACE].copy())
+        return None if self._tick_state is None else snapshot_of(self, *self._tick_state)
 
     def meta(self) -> dict:
         """Everything needed to recompute tau_cmd from the log."""
-        cam, sc = self.camera, self.scenario
-        return dict(
-            K=cam.K.tolist(), cRb=cam.cRb.tolist(), ctb=cam.ctb.tolist(),
-            width=cam.width, height=cam.height, gains=self.gains.as_dict(),
-            q_d=self.q_d.tolist(), law=self.law_name, f_d=self.f_d, dt=self.dt,
-            urdf=str(self.robot.urdf), tool_parent_frame=TOOL_PARENT_FRAME,
-            tool_offset=TOOL_OFFSET.tolist(), vision=self.vision, readout=self.readout,
-            fps=sc.scene.camera.fps, latency_frames=sc.scene.camera.latency_frames,
-            force_direction=sc.force.direction,
-            surface_point=list(sc.scene.surface.point),
-            surface_normal=sc.scene.surface.normal.tolist(),
-            friction=sc.scene.surface.friction, stiffness=sc.scene.surface.stiffness,
-            mass_scale=sc.mass_scale, payload_kg=sc.scene.payload_kg,
-            force_bound=self.force_bound, safety_stops=self.safety_stops,
-            safety_reason=self.safety_reason, robot=self.robot_url, dry_run=self.dry_run,
-            robot_error=self.robot_error)
-
-
-def _ellipse_dict(e) -> dict:
-    return dict(p1=list(e.ellipse_p1), p2=list(e.ellipse_p2), omega=e.ellipse_omega,
-                minor_px=e.ellipse_minor_px, start=e.start)
+        return meta_of(self)

@@ -178,6 +178,19 @@ class Sensing:
             self._last_frame_index = frame.index
         return frame, p_meas, seen, first
 
+    @property
+    def ideal(self) -> bool:
+        """The simulated plant measured as it is: no sensor model, observer or filter
+        between the simulator's F_e, tau_e and the controller's."""
+        return self.simulated and not any((self.force_sensor, self.force_filter,
+                                           self.observer, self.tau_e_filter))
+
+    def look_at(self, t: float, x: np.ndarray) -> tuple[Frame | None, np.ndarray | None,
+                                                        bool, bool]:
+        """`look`, the tool tip at x [m, world]: its true pixel made only for a frame
+        taken at t (the simulated tick's compiled call makes the logged one)."""
+        return self.look(t, self.camera.pixel(x) if self.stream.due(t) else None)
+
     def _take(self, t: float, det: Detection) -> None:
         """A frame exposed at t with its detection, into the stream (and the record)."""
         frame_ = self.stream.submit(t, det)
