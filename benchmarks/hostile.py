@@ -37,6 +37,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import json
+import math
 import os
 import pathlib
 import random
@@ -56,6 +57,12 @@ import numpy as np  # noqa: E402
 from viser_client import DEFAULT_CAMERA, SUBPROTOCOL, ViserTestClient, free_port  # noqa: E402
 from websockets.sync.client import connect  # noqa: E402
 
+from hvfc_viewer.app.labels import (  # noqa: E402
+    CLOSE_HELP_LABEL,
+    PAUSE_LABEL,
+    RESET_LABEL,
+    RESUME_LABEL,
+)
 from hvfc_viewer.app.page import GIZMO_REACH, App  # noqa: E402
 from hvfc_viewer.app.recorder import RECORD_LABEL  # noqa: E402
 from hvfc_viewer.control.law import F_D_RANGE  # noqa: E402
@@ -115,7 +122,10 @@ def labels_of(app: App) -> list[str]:
     for client in app.server.get_clients().values():
         handles += list(client.gui._gui_input_handle_from_uuid.values())
     names = {h._impl.props.label for h in handles}
-    return sorted(names - {RECORD_LABEL, "reset"})
+    # (the pause toggle's label changes, the help's close button comes and goes: clicked
+    # on their own below, or not at all)
+    return sorted(names - {RECORD_LABEL, RESET_LABEL, PAUSE_LABEL, RESUME_LABEL,
+                           CLOSE_HELP_LABEL})
 
 
 def flood(app: App, n: int, rnd: random.Random) -> int:
@@ -136,7 +146,7 @@ def flood(app: App, n: int, rnd: random.Random) -> int:
                         updates[rnd.choice(STATE_KEYS)] = rnd.choice(VALUES)
                     c.send_message("GuiUpdateMessage", uuid=c.gui_id(label), updates=updates)
                 elif kind < 0.65:
-                    c.click_button(rnd.choice(("pause", "resume")))
+                    c.click_button(app.controls.pause._impl.uuid)  # pause or resume
                 elif kind < 0.8:
                     o = [rnd.uniform(-2, 2), rnd.uniform(-2, 2), rnd.uniform(0.5, 2)]
                     d = [rnd.uniform(-1, 1), rnd.uniform(-1, 1), -1.0]
@@ -167,7 +177,8 @@ def flood(app: App, n: int, rnd: random.Random) -> int:
             if k % 50 == 0:
                 time.sleep(0.02)  # (a browser is not faster than its event loop)
         c.release_transform_controls("/gizmo")
-        c.click_button("resume")
+        if app.runner.paused:
+            c.click_button(RESUME_LABEL)
         c.send_gui_value("f_d [N]", 8.0)
         time.sleep(0.5)
     return sent
@@ -181,17 +192,17 @@ def inject(app: App, watch: Watch) -> tuple[int, bool]:
         time.sleep(0.3)
     ok = True
     with ViserTestClient(app.port, unlogged=UNLOGGED) as b:
-        b.click_button("pause")
+        b.click_button(PAUSE_LABEL)
         ok &= wait(lambda: app.runner.latest().paused)
-        b.click_button("resume")
+        b.click_button(RESUME_LABEL)
         ok &= wait(lambda: not app.runner.latest().paused)
         t0 = app.runner.latest().snapshot.t
         watch.resets_allowed += 1
         b.click_button("reset")
         ok &= wait(lambda: app.runner.latest().snapshot.t < t0)
-        b.send_gui_value("K_v", 12.0)
+        b.send_gui_value("K_v", math.log10(12.0))  # (a log-scale slider)
         ok &= wait(lambda: np.allclose(app.loop.gains.K_v, 12.0))
-        b.send_gui_value("K_v", 10.0)
+        b.send_gui_value("K_v", 1.0)
         b.send_gui_value("law", "pvfc")
         ok &= wait(lambda: app.loop.law_name == "pvfc")
         b.send_gui_value("law", "hvfc")

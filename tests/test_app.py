@@ -467,20 +467,20 @@ def test_a_browser_that_does_not_answer_gets_few_images(app):
 
 
 def test_slider_reaches_the_controller_gains(app, client):
-    client.send_gui_value("K_v", 20.0)
+    client.send_gui_value("K_v", math.log10(20.0))  # (a log-scale slider)
     wait_until(lambda: np.allclose(app.loop.gains.K_v, 20.0), what="K_v = 20")
     client.send_gui_value("B_d scale", 2.0)
     wait_until(lambda: np.allclose(app.loop.gains.B_d, [16, 16, 16, 16, 16, 10, 10]),
                what="B_d doubled")
     client.send_gui_value("f_d [N]", 6.0)
     wait_until(lambda: app.loop.f_d == 6.0, what="f_d = 6")
-    client.send_gui_value("K_v", 10.0)
+    client.send_gui_value("K_v", 1.0)
     client.send_gui_value("B_d scale", 1.0)
     client.send_gui_value("f_d [N]", 8.0)
     wait_until(lambda: app.loop.f_d == 8.0 and np.allclose(app.loop.gains.K_v, 10.0))
 
 
-@pytest.mark.parametrize("bad", [float("nan"), -3.0, 0.0, float("inf")])
+@pytest.mark.parametrize("bad", [float("nan"), -3.0, 3.0, float("inf")])  # K_I's log10
 def test_bad_slider_values_are_refused(app, client, bad):
     before = app.loop.gains
     n = len(app.refused)
@@ -659,8 +659,8 @@ def test_a_safe_stop_is_shown_with_its_reason_and_reset_clears_it(app, client):
     reason = app.runner.latest().snapshot.safety_reason
     assert "speed" in reason
     wait_until(lambda: "SAFE STOP" in app.controls.status.content, what="the status line")
-    assert reason in app.controls.status.content
-    assert "reset" in app.controls.status.content
+    assert reason in app.controls.banner.content and app.controls.banner.visible
+    assert "reset" in app.controls.banner.content
     t0 = sim_time(app)
     wait_until(lambda: sim_time(app) > t0 + 0.3, what="the loop to run on, stopped")
     assert app.loop.stopped

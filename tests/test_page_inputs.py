@@ -17,7 +17,8 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from viser_client import ViserTestClient, free_port
 
-from hvfc_viewer.app.inputs import InputFunnel, Refused, admit_value
+from hvfc_viewer.app.inputs import InputFunnel, Refused, admit_value, label_of
+from hvfc_viewer.app.labels import PAUSE_LABEL, RESUME_LABEL
 from hvfc_viewer.app.page import GIZMO_REACH, IMAGE_NODE, App
 from hvfc_viewer.app.recorder import RECORD_LABEL
 from hvfc_viewer.control.law import F_D_RANGE, GAIN_MAX
@@ -105,7 +106,7 @@ def in_range(app) -> list[str]:
 def test_a_control_takes_values_of_its_type_inside_its_range_only(app):
     f_d, law = app.controls.sliders["f_d"], app.controls.law
     assert (f_d._impl.props.min, f_d._impl.props.max) == F_D_RANGE
-    assert app.controls.sliders["K_v"]._impl.props.max == GAIN_MAX["K_v"]
+    assert app.controls.sliders["K_v"]._impl.props.max == math.log10(GAIN_MAX["K_v"])  # (log)
     assert admit_value(f_d, 12) == (12.0, None)
     for bad, why in ((200.0, "outside"), (1e308, "outside"), (0.0, "outside"),
                      (float("nan"), "finite"), (float("inf"), "finite"), ("abc", "number"),
@@ -114,8 +115,8 @@ def test_a_control_takes_values_of_its_type_inside_its_range_only(app):
         assert value is None and reason.startswith("f_d [N]: ") and why in reason
     assert admit_value(law, "pvfc") == ("pvfc", None)
     assert "law: 'abc' is not one of" in admit_value(law, "abc")[1]
-    assert admit_value(app.controls._pause, True) == (True, None)
-    assert "pause" in admit_value(app.controls._pause, "x")[1]
+    assert admit_value(app.controls.pause, True) == (True, None)
+    assert "pause" in admit_value(app.controls.pause, "x")[1]
     assert "occlusion" in admit_value(app.controls.occlusion, 1)[1]
 
 
@@ -201,9 +202,9 @@ def test_a_browser_may_change_a_controls_value_and_nothing_else(app, browser, ca
             wait_until(lambda: app.loop.law_name == "hvfc", what="the law back")
         else:
             value = 11.0 if label == "K_v" else 7.0
-            b.send_gui_value(label, value)
+            b.send_gui_value(label, math.log10(value))  # (a log-scale slider)
             wait_until(lambda: np.allclose(getattr(app.loop.gains, label), value))
-            b.send_gui_value(label, 10.0)
+            b.send_gui_value(label, math.log10(10.0))
     assert app.runner.alive and not app.runner.errors
     assert "Traceback" not in capfd.readouterr().err
 
@@ -290,9 +291,13 @@ def gui_updates(draw, handles):
     return label, ({"value": value, **extra} if draw(st.integers(0, 4)) else extra)
 
 
+TOGGLED = {PAUSE_LABEL: RESUME_LABEL, RESUME_LABEL: PAUSE_LABEL}  # one button, two labels
+
+
 def fuzz_one(app, view, label, updates):
     handles = controls(app, view)
-    handle = handles[label]
+    handle = handles[label] if label in handles else handles[TOGGLED[label]]
+    label = label_of(handle)
     kinds = {name: type(h._impl.value) for name, h in handles.items()}
     n = app.inputs.refused
     decoded = inject(app, view.client.client_id,

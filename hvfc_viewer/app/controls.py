@@ -1,10 +1,17 @@
-"""The page's controls: the status line and the legend, the run controls (law, target mode,
-pause, resume, reset, the gizmo's link) and the gain sliders. What a browser sends has
-passed the page's input funnel (inputs.py: of the control's type, inside its range, among
-its options) before a callback runs; each callback then checks what needs the loop's state
-and queues a command for the loop. Every target request, from any click, goes through
-`request_target`; every refused input through `refuse`, which records the reason, shows it
-in the status line and tells the browser that made the input (a notification to it alone).
+"""The page's panel, top to bottom: the SAFE STOP banner and the pinned status (status.py),
+the help button (help.py), the pause/resume toggle and reset, then tabs: Run (law, target
+mode, the gizmo's link, the occlusion fault, restore defaults, the legend), Gains
+(gain_controls.py), and the tabs the page adds (Record, Plots). The status stays at the
+top whatever tab is open; each browser's own view controls go between reset and the tabs
+(`view_order`).
+
+What a browser sends has passed the page's input funnel (inputs.py: of the control's type,
+inside its range, among its options) before a callback runs; each callback then checks
+what needs the loop's state and queues a command for the loop. Every target request, from
+any click, goes through `request_target`, refused while the run is paused or in a safe
+stop (`blocked`); every refused input goes through `refuse`, which records the reason,
+shows it in the status line and tells the browser that made the input (a notification to
+it alone).
 """
 
 from __future__ import annotations
@@ -17,19 +24,27 @@ from collections.abc import Callable
 import numpy as np
 import viser
 
-from ..control.law import F_D_RANGE, GAIN_MAX, GRAZING, PAPER_GAINS, Gains
+from ..control.law import PAPER_GAINS
 from ..control.laws import available_laws
 from ..errors import ConfigError
 from ..sim.loop import Loop
 from ..sim.realtime import Published, RealtimeRunner
 from ..sim.scenario import TargetConfig
+from .gain_controls import BD_SCALE_MAX, KD_SCALE_MAX, LABELS, GainControls
+from .help import Help
+from .labels import PAUSE_LABEL, RESET_LABEL, RESTORE_DEFAULTS_LABEL, RESUME_LABEL
+from .status import Status
+
+__all__ = ["BD_SCALE_MAX", "GRAB_LINKS", "KD_SCALE_MAX", "LABELS", "LEGEND",
+           "OCCLUSION_LABEL", "Controls", "page_ellipse", "start_ellipse"]
 
 GRAB_LINKS = tuple(f"panda_link{i}" for i in range(1, 8))
-# The sliders end at the gains' documented maxima (control/law.py GAIN_MAX), f_d's at its
-# admissible range (F_D_RANGE); the input funnel holds a browser's values to these ranges
-BD_SCALE_MAX = GAIN_MAX["B_d"][0] / PAPER_GAINS["B_d"][0]
-KD_SCALE_MAX = GAIN_MAX["K_d"][0] / PAPER_GAINS["K_d"][0]
 OCCLUSION_LABEL = "hide the marker (occlusion)"
+RESET_HINT = ("Back to the scenario's start: the arm's posture, the target and its mode, "
+              "the safety layer (a SAFE STOP clears), the plots. Keeps the law, the gains, "
+              "f_d, the occlusion and the gizmo's link (restore defaults brings those back).")
+RESTORE_HINT = ("The scenario's gains, f_d, law and target mode again (the arm stays where "
+                "it is; reset starts it over).")
 REFUSED_KEPT = 50  # refused inputs remembered (newest last)
 LEGEND = (
     "<span style='color:#3c8cff'>**blue line**</span> zeta, the camera's line of sight "
@@ -71,53 +86,63 @@ def start_ellipse(loop: Loop, ellipse: TargetConfig | None = None) -> None:
 
 
 class Controls:
-    """The GUI panel. `on_reset` runs (on viser's event loop) when the user resets."""
+    """The GUI panel. `on_reset` runs (on viser's event loop) when the user resets. The
+    banner and the status line are `banner` and `status` (status.py); the tabs the page
+    fills itself are `tabs`."""
 
     def __init__(self, gui: viser.GuiApi, loop: Loop, runner: RealtimeRunner,
-                 on_reset: Callable[[], None]) -> None:
+                 on_reset: Callable[[], None], server: viser.ViserServer) -> None:
         self.loop, self.runner, self._on_reset_hook = loop, runner, on_reset
         self.refused: list[str] = []  # inputs refused, with the reason (newest last)
         self.admission: Admission | None = None
         self.ellipse_admission: EllipseAdmission | None = None
-        g = loop.gains
-        self.status = gui.add_markdown("starting...")
-        self.legend = gui.add_markdown(LEGEND)
-        # room for each browser's own view controls, between the legend and the rest
-        self.view_order = self.legend.order + 0.5
-        with gui.add_folder("Run"):
-            # the built-in laws, the installed packages' (entry points), and the scenario's
-            # own law if it is a user's (control/laws.py)
-            laws = available_laws()
-            laws += (loop.law_name,) if loop.law_name not in laws else ()
-            self.law = gui.add_dropdown("law", laws, initial_value=loop.law_name)
-            self.mode = gui.add_dropdown("target", ("click", "ellipse"),
-                                         initial_value="ellipse" if loop.ellipse else "click")
-            self._pause = gui.add_button("pause")
-            self._resume = gui.add_button("resume")
-            self._reset = gui.add_button("reset")
-            self.link = gui.add_dropdown("gizmo link", GRAB_LINKS, initial_value="panda_link5")
-        with gui.add_folder("Faults", expand_by_default=False):
+        self._quiet_mode: str | None = None  # a mode shown by the page, not chosen
+        # called with the browser (or None) whose target request was taken
+        self.on_target: Callable[[viser.ClientHandle | None], None] | None = None
+        sc = loop.scenario
+        self._status = Status(gui, server)
+        self.banner, self.status = self._status.banner, self._status.line
+        # (each browser's first-visit hints go right under the status)
+        self.hint_order = self.status.order + 0.5
+        # the built-in laws, the installed packages' (entry points), and the scenario's own
+        # law if it is a user's (control/laws.py)
+        laws = available_laws()
+        laws += (loop.law_name,) if loop.law_name not in laws else ()
+        self.help = Help(gui, laws)
+        self.pause = gui.add_button(PAUSE_LABEL, icon=viser.Icon.PLAYER_PAUSE,
+                                    hint="Pause or resume the simulation (Space)")
+        self._reset = gui.add_button(RESET_LABEL, icon=viser.Icon.REFRESH, hint=RESET_HINT)
+        # room for each browser's own view controls, between reset and the tabs
+        self.view_order = self._reset.order + 0.5
+        self.tabs = gui.add_tab_group()
+        with self.tabs.add_tab("Run", viser.Icon.PLAYER_PLAY):
+            self.law = gui.add_dropdown(
+                "law", laws, initial_value=loop.law_name,
+                hint=f"The control law (the help says what each does). Default {sc.law}.")
+            self.mode = gui.add_dropdown(
+                "target", ("click", "ellipse"),
+                initial_value="ellipse" if loop.ellipse else "click",
+                hint="click: p_d is where you click; ellipse: p_d follows the scenario's "
+                     "path (or one around p_d).")
+            self.link = gui.add_dropdown("gizmo link", GRAB_LINKS, initial_value="panda_link5",
+                                         hint="The link the gizmo pushes (in the nullspace).")
             self.occlusion = gui.add_checkbox(
                 OCCLUSION_LABEL, initial_value=loop.marker_hidden,
                 hint="The camera no longer sees the marker: servoing fades out, the tip "
                      "holds its place and its force; it resumes when the marker is seen.")
-        with gui.add_folder("Gains", expand_by_default=False):
-            self.sliders = {
-                "K_s": gui.add_slider("K_s", 1e-5, GAIN_MAX["K_s"], 1e-5, float(g.K_s[0])),
-                "K_v": gui.add_slider("K_v", 1.0, GAIN_MAX["K_v"], 0.5, float(g.K_v[0])),
-                "K_I": gui.add_slider("K_I", 1.0, GAIN_MAX["K_I"], 0.5, float(g.K_I[0])),
-                "k_f": gui.add_slider("k_f", 0.1, GAIN_MAX["k_f"], 0.05, float(g.k_f)),
-                "f_d": gui.add_slider("f_d [N]", *F_D_RANGE, 0.5, float(loop.f_d)),
-                "B_d": gui.add_slider("B_d scale", 0.1, BD_SCALE_MAX, 0.05, 1.0),
-                "K_d": gui.add_slider("K_d scale", 0.1, KD_SCALE_MAX, 0.05, 1.0),
-            }
+            self.restore = gui.add_button(RESTORE_DEFAULTS_LABEL, icon=viser.Icon.RESTORE,
+                                          hint=RESTORE_HINT)
+            self.legend = gui.add_markdown(LEGEND)
+        with self.tabs.add_tab("Gains", viser.Icon.ADJUSTMENTS):
+            self.gains = GainControls(gui, sc.gains, sc.force.f_d)
+        self.sliders = self.gains.sliders
         # Callbacks are `async`: viser runs them in order on its event loop. They only
         # validate and queue commands, so they never block it.
         self.law.on_update(self._on_law)
         self.mode.on_update(self._on_mode)
-        self._pause.on_click(functools.partial(self._on_pause, True))
-        self._resume.on_click(functools.partial(self._on_pause, False))
+        self.pause.on_click(self._on_pause)
         self._reset.on_click(self._on_reset)
+        self.restore.on_click(self._on_restore)
         self.link.on_update(self._on_link)
         self.occlusion.on_update(self._on_occlusion)
         for name, slider in self.sliders.items():
@@ -129,12 +154,21 @@ class Controls:
         a browser made it, tell that browser alone."""
         self.refused.append(reason)
         del self.refused[:-REFUSED_KEPT]
+        self._status.refused(reason)
         if client is not None:
             try:
                 client.add_notification("Refused", reason, color="red",
                                         auto_close_seconds=6.0)
             except Exception:  # the browser has gone; the reason stays recorded
                 pass
+
+    def blocked(self) -> str | None:
+        """Why the arm takes no target or push now (a safe stop, a pause), or None."""
+        if self.loop.stopped:
+            return f"the arm is in a SAFE STOP ({self.loop.safety_reason}): reset clears it"
+        if self.runner.paused:
+            return f"the run is paused: press {RESUME_LABEL} (Space) first"
+        return None
 
     def request_target(self, u: float, v: float,
                        client: viser.ClientHandle | None = None) -> bool:
@@ -150,6 +184,10 @@ class Controls:
         if not (math.isfinite(u) and math.isfinite(v)):
             self.refuse(f"target: ({u}, {v}) is not a finite pixel", client)
             return False
+        blocked = self.blocked()
+        if blocked:
+            self.refuse(f"target ({u:.1f}, {v:.1f}) px: {blocked}", client)
+            return False
         if not (0.0 <= u <= W - 1 and 0.0 <= v <= H - 1):
             self.refuse(f"target: pixel ({u:.1f}, {v:.1f}) is outside the {W}x{H} image",
                         client)
@@ -161,16 +199,27 @@ class Controls:
                 return False
         self.runner.submit(lambda loop: loop.set_target_pixel(u, v))
         if self.mode.value != "click":
-            self.mode.value = "click"
+            self._show_mode("click")  # (set_target_pixel leaves the ellipse)
+        if self.on_target is not None:
+            self.on_target(client)
         return True
 
     # -- callbacks: validate, then queue a command ----------------------------------------
-    async def _on_pause(self, paused: bool, _event=None) -> None:
+    async def _on_pause(self, _event=None) -> None:
+        paused = not self.runner.paused  # the toggle does what its label says
         self.runner.set_paused(paused)
+        self.show_paused(paused)
+
+    def show_paused(self, paused: bool) -> None:
+        """The toggle's label and icon: what it does next."""
+        label = RESUME_LABEL if paused else PAUSE_LABEL
+        if self.pause.label != label:
+            self.pause.label = label
+            self.pause.icon = viser.Icon.PLAYER_PLAY if paused else viser.Icon.PLAYER_PAUSE
 
     async def _on_slider(self, name: str, event=None) -> None:
         slider = self.sliders[name]
-        value = float(slider.value)  # (inside the slider's range: the input funnel)
+        value = self.gains.value_of(name)  # (inside the slider's range: the input funnel)
         client = getattr(event, "client", None)
         if name == "f_d":
             def apply(loop: Loop) -> None:
@@ -191,25 +240,19 @@ class Controls:
                 apply(loop)
             except (ConfigError, ValueError) as exc:
                 self.refuse(f"{slider.label}: {exc}", client)
-                slider.value = self._current_value(name)
+                slider.value = self.gains.slider_value(name, loop.gains, loop.f_d)
+            self.gains.show_values(loop.gains, loop.f_d)
 
         self.runner.submit(applied)
-
-    def _current_value(self, name: str) -> float:
-        g: Gains = self.loop.gains
-        if name == "f_d":
-            return float(self.loop.f_d)
-        if name in ("B_d", "K_d"):
-            return float(getattr(g, name)[0] / PAPER_GAINS[name][0])
-        if name == "k_f":
-            return float(g.k_f)
-        return float(getattr(g, name)[0])
 
     async def _on_law(self, _event=None) -> None:
         law = self.law.value  # (one of the dropdown's options: the input funnel)
         self.runner.submit(lambda loop: setattr(loop, "law_name", law))
 
     async def _on_mode(self, event=None) -> None:
+        if self._quiet_mode is not None and self._quiet_mode == self.mode.value:
+            self._quiet_mode = None  # the page showed the loop's mode: nothing to do
+            return
         if self.mode.value == "ellipse":
             if self.loop.ellipse is not None:  # already following one
                 return
@@ -218,17 +261,37 @@ class Controls:
             ellipse = page_ellipse(self.loop, center)
             reason = (self.ellipse_admission(ellipse) if self.ellipse_admission is not None
                       else None)
-            if reason:
-                self.refuse(f"ellipse: {reason}", getattr(event, "client", None))
+            if reason:  # (the admission's reason names the ellipse)
+                self.refuse(reason, getattr(event, "client", None))
                 self.mode.value = "click"
                 return
             self.runner.submit(lambda loop: start_ellipse(loop, ellipse))
         elif self.mode.value == "click":
             self.runner.submit(lambda loop: loop.set_ellipse(None))
 
+    def _show_mode(self, mode: str) -> None:
+        """Show target mode `mode` without acting on it (the loop is already in it)."""
+        if self.mode.value != mode:
+            self._quiet_mode = mode
+            self.mode.value = mode
+
     async def _on_reset(self, _event=None) -> None:
         self._on_reset_hook()
         self.runner.reset()
+        self._show_mode("ellipse" if self.loop.scenario.target.is_ellipse else "click")
+
+    async def _on_restore(self, _event=None) -> None:
+        """The scenario's gains, f_d, law and target mode."""
+        sc = self.loop.scenario
+        gains, f_d, law = sc.gains, float(sc.force.f_d), sc.law
+
+        def restore(loop: Loop) -> None:
+            loop.gains, loop.f_d, loop.law_name = gains, f_d, law
+
+        self.runner.submit(restore)
+        self.gains.show(gains, f_d)  # (the sliders' callbacks set these same gains again)
+        self.law.value = law
+        self.mode.value = "ellipse" if sc.target.is_ellipse else "click"
 
     async def _on_link(self, _event=None) -> None:
         self.runner.select_link(self.link.value)  # (one of GRAB_LINKS: the input funnel)
@@ -238,35 +301,13 @@ class Controls:
         self.runner.submit(lambda loop: loop.set_marker_hidden(hidden))
 
     # -- the status line -----------------------------------------------------------------
+    def gains_changed(self) -> bool:
+        """Whether the loop's gains or f_d differ from the scenario's."""
+        sc = self.loop.scenario
+        return self.loop.gains.as_dict() != sc.gains.as_dict() or self.loop.f_d != sc.force.f_d
+
     def show_status(self, pub: Published, surface_normal) -> None:
-        refused = self.refused
-        s = pub.snapshot
-        zn = abs(float(s.zeta @ surface_normal))
-        lines = [
-            f"**t** {s.t:7.2f} s &nbsp; **real-time factor** {pub.rtf:4.2f}"
-            + (" &nbsp; **slower than real time**" if pub.behind and not pub.paused else "")
-            + (" &nbsp; **paused**" if pub.paused else ""),
-            f"**pixel error** {np.linalg.norm(s.p_true - s.p_d):6.2f} px "
-            f"(p_d {s.p_d[0]:.1f}, {s.p_d[1]:.1f}) &nbsp; "
-            f"**\\|F_e\\|** {np.linalg.norm(s.F_e):5.2f} N (f_d {s.f_d:.1f}) &nbsp; "
-            f"**\\|tau_h\\|** {np.linalg.norm(s.tau_h):5.2f} Nm",
-            f"law **{s.law}**, contact {'yes' if s.in_contact else 'no'}, "
-            f"marker {'seen' if s.p_meas is not None else '**lost**'}, "
-            f"\\|zeta.n\\| {zn:.2f}",
-        ]
-        if s.stopped:
-            lines.append(f"**SAFE STOP: {s.safety_reason}** (gravity compensation and joint "
-                         f"damping hold the arm; **reset** clears it)")
-        elif s.safety_active:
-            lines.append("safety acting: " + ", ".join(s.safety_active))
-        if s.vision_weight < 1.0 and not s.stopped:
-            lines.append(f"servoing faded to {s.vision_weight:.2f} (marker lost: the tip "
-                         f"holds its place, the force loop runs on)")
-        if zn < GRAZING:
-            lines.append(f"**Warning (Remark 2):** the line of sight grazes the surface "
-                         f"(\\|zeta.n\\| = {zn:.2f} < {GRAZING}): the force loop acts along "
-                         f"zeta, nearly tangent to it, so the contact force is barely "
-                         f"controlled and contact can flutter or be lost.")
-        if refused:
-            lines.append(f"last refused input: {refused[-1]}")
-        self.status.content = "  \n".join(lines)
+        """Refresh the status, the banner and the toggle from `pub` (the publisher's)."""
+        stopped = pub.snapshot.stopped
+        self._status.show(pub, surface_normal, stopped and self.gains_changed())
+        self.show_paused(self.runner.paused)

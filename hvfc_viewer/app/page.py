@@ -1,10 +1,12 @@
 """The browser teleoperation page (viser): the shared 3D scene and the nullspace gizmo
 (`mirror`), each browser's camera image, picture-in-picture or camera view (`views`), the
-controls, status and legend (`controls`), the live plots (`plots`), the record
-button (`recorder`).
+panel: the status, banner, help and controls (`controls`), each browser's first-visit hint
+(`hints`), and in the panel's tabs the record and screenshot buttons (`recorder`,
+`screenshot`) and the live plots (`plots`).
 
 Every message a browser sends passes the page's input funnel (`inputs`) before viser
-handles it; the gizmo may be dragged at most GIZMO_REACH from the point it pulls.
+handles it; the gizmo may be dragged at most GIZMO_REACH from the point it pulls. While the run is
+paused or in a safe stop, clicks and drags are refused, saying why (`Controls.blocked`).
 
 Threads: the `RealtimeRunner` thread owns the simulation; the page's callbacks (viser's
 event loop) only validate input and queue commands; a publisher thread turns the
@@ -34,11 +36,13 @@ from ..sim.scenario import Scenario, load_scenario
 from ..sim.targets import check_ellipse
 from .connections import Views
 from .controls import Controls
+from .hints import Hints
 from .inputs import InputFunnel
 from .mirror import SceneMirror, surface_hit
 from .plots import Plots
 from .recorder import DEFAULT_ROOT as DEFAULT_RECORDS
 from .recorder import Recorder
+from .screenshot import Screenshot
 from .software_gl import LIGHT_PAGE_QUERY, viser_server
 from .views import IMAGE_NODE
 
@@ -85,18 +89,29 @@ class App:
         self._stop = threading.Event()
         self._publisher: threading.Thread | None = None
         self._dragging = False
+        self._drag_refused = False  # this drag has been refused (and its browser told)
         self._drag_client: viser.ClientHandle | None = None  # told once a drag is clipped
         self.mirror = SceneMirror(self.server, self.scenario, plant, self.loop.camera)
-        self.controls = Controls(self.server.gui, self.loop, self.runner,
-                                 on_reset=self._on_reset)
-        self.plots = Plots(self.server.gui)
+        gui = self.server.gui
+        self.controls = Controls(gui, self.loop, self.runner, on_reset=self._on_reset,
+                                 server=self.server)
+        self.hints = Hints(self.server, order=self.controls.hint_order)
+        self.controls.on_target = self.hints.clicked
+        self.server.on_client_disconnect(lambda c: self.controls.help.forget(c.client_id))
+        with self.controls.tabs.add_tab("Record", viser.Icon.PLAYER_RECORD):
+            self.recorder = Recorder(self.server, self.runner, scenario_name,
+                                     root=records_root)
+            self.screenshot = Screenshot(gui, self.runner, self.mirror,
+                                         self.loop.camera.width, self.loop.camera.height,
+                                         self.refuse)
+        with self.controls.tabs.add_tab("Plots", viser.Icon.CHART_LINE):
+            self.plots = Plots(gui)
         self.views = Views(self.server, self.loop.camera,
                            math.radians(self.scenario.scene.camera.fovy_deg),
                            gui_order=self.controls.view_order, refuse=self.refuse,
                            want_frame=self.runner.want_frame,
                            on_pixel=self.controls.request_target)
         self.server.scene.on_click()(self._on_scene_click)
-        self.recorder = Recorder(self.server, self.runner, scenario_name, root=records_root)
         # Target admission (rig/reach.py) on the browsers' callbacks, from the arm's latest
         # posture and the surface where it is now; its Pinocchio data is its own
         self._admission_lock = threading.Lock()
@@ -155,7 +170,7 @@ class App:
         q, offset = self._latest_pose()
         with self._admission_lock:
             try:
-                check_ellipse(ellipse, self.loop.admission, q_seed=q, where="the ellipse",
+                check_ellipse(ellipse, self.loop.admission, q_seed=q, where="target",
                               surface_offset=offset)
             except ConfigError as exc:
                 return str(exc)
@@ -212,7 +227,19 @@ class App:
         link = self.controls.link.value  # and within reach: the input funnel)
         if event.phase == "end":
             self._dragging, self._drag_client = False, None
+            self._drag_refused = False
             self.runner.grab(link, None)
+            return
+        if event.phase == "start":
+            self._drag_refused = False
+        blocked = self.controls.blocked()
+        if blocked:  # the gizmo goes back to its link at the scene's next update
+            if self._dragging:
+                self._dragging = False
+                self.runner.grab(link, None)
+            if not self._drag_refused:  # (told once per drag)
+                self._drag_refused = True
+                self.refuse(f"gizmo: {blocked}", event.client)
             return
         if event.phase == "start":
             self._drag_client = event.client
@@ -258,6 +285,9 @@ class App:
                         self.views.offer(frame, picture)
                         last_frame = frame_key
                 self._tell_clipped(pub)
+                for view in self.views.all():
+                    if view.images_sent:
+                        self.hints.image_sent(view.client.client_id)
                 if now >= next_scene or self._dragging:
                     self.mirror.update(pub, self._dragging)
                     next_scene = now + 1.0 / SCENE_HZ

@@ -10,7 +10,8 @@ stream/ (a crash loses at most that long of the record, which then loads as a pa
 and at the stop writes the record's files and metrics, so the 1 kHz loop never waits for
 a disk. When the record is written, the browser that stopped it (every browser, if none
 did) is told where it is; a recording stopped before its first tick writes nothing, and
-says so.
+says so. The download button sends the newest record to the browser that pressed it, as a
+zip of its folder (`zip_folder`).
 
 Wiring (the page owns one): `Recorder(server, runner, scenario_name, root)`; call
 `close()` before the runner stops (a recording still running is saved).
@@ -19,6 +20,7 @@ Wiring (the page owns one): `Recorder(server, runner, scenario_name, root)`; cal
 from __future__ import annotations
 
 import datetime as _dt
+import io
 import pathlib
 import queue
 import re
@@ -26,6 +28,7 @@ import shutil
 import threading
 import time
 import types
+import zipfile
 
 import numpy as np
 import viser
@@ -40,6 +43,8 @@ DEFAULT_ROOT = "records"
 RECORD_LABEL = "record"
 STOP_LABEL = "stop recording"
 SAVING_LABEL = "saving the record..."
+DOWNLOAD_LABEL = "download the last record (zip)"
+DOWNLOAD_MAX_BYTES = 512 * 2 ** 20  # a record folder larger than this is not sent
 STREAM_PERIOD_S = 0.25  # [s] the recording is appended to its folder this often
 _FOUND = FRAME_COLUMNS.index("found")
 
@@ -89,6 +94,15 @@ def _record_metrics(run, wall_s: float) -> dict:
     return metrics
 
 
+def zip_folder(folder: pathlib.Path) -> bytes:
+    """The files under `folder` as a zip, each named `<folder name>/<its path in it>`."""
+    buffer = io.BytesIO()
+    with zipfile.ZipFile(buffer, "w", zipfile.ZIP_DEFLATED) as archive:
+        for path in sorted(p for p in folder.rglob("*") if p.is_file()):
+            archive.write(path, f"{folder.name}/{path.relative_to(folder).as_posix()}")
+    return buffer.getvalue()
+
+
 class Recorder:
     """The record button and the recordings it makes (`saved`, newest last)."""
 
@@ -112,6 +126,10 @@ class Recorder:
                                             hint="record the run into a folder the server "
                                                  "names (records/<UTC time>-<scenario>)")
         self.button.on_click(self._on_click)
+        self.download = server.gui.add_button(
+            DOWNLOAD_LABEL, icon=viser.Icon.FILE_ZIP, disabled=True,
+            hint="Download the newest record as a zip of its folder (none yet: record one)")
+        self.download.on_click(self._on_download)
 
     @property
     def folder(self) -> pathlib.Path | None:
@@ -126,6 +144,24 @@ class Recorder:
             self.start(client)
         elif state == "recording":
             self.stop(client)
+
+    def _on_download(self, event) -> None:
+        """Send the newest record to the browser that asked (a plain callback: it runs on
+        viser's thread pool, the zip is made there)."""
+        client = event.client
+        if client is None or not self.saved:
+            return
+        folder = self.saved[-1]
+        try:
+            size = sum(p.stat().st_size for p in folder.rglob("*") if p.is_file())
+            if size > DOWNLOAD_MAX_BYTES:
+                raise ValueError(f"{size / 2 ** 20:.0f} MB, more than the "
+                                 f"{DOWNLOAD_MAX_BYTES // 2 ** 20} MB a download may be")
+            data = zip_folder(folder)
+        except (OSError, ValueError) as exc:
+            self._notify(client, "Record not sent", f"{folder}: {exc}", "red")
+            return
+        client.send_file_download(f"{folder.name}.zip", data, save_immediately=True)
 
     # -- start / stop (any thread) -------------------------------------------------------
     def start(self, client: viser.ClientHandle | None = None) -> pathlib.Path:
@@ -283,6 +319,7 @@ class Recorder:
                          f"streamed is there, a partial record)", "red")
             return
         self.saved.append(folder)
+        self.download.disabled = False
         seconds = log.n * float(meta["dt"])
         self._notify(client, "Record saved",
                      f"{folder.resolve()} ({seconds:.1f} s, {log.n} ticks, "

@@ -142,6 +142,11 @@ class RealtimeRunner:
     def set_paused(self, paused: bool) -> None:
         self._paused = bool(paused)
 
+    @property
+    def paused(self) -> bool:
+        """Whether the loop is paused (`set_paused`)."""
+        return self._paused
+
     def reset(self) -> None:
         def do(loop: Loop) -> None:
             self._spring = None
