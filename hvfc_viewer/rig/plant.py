@@ -62,7 +62,7 @@ class _SensorViews:
 
     __slots__ = ("data", "ctrl", "sensordata", "ft_xmat", "force_adr", "acc_adr", "hand_mass",
                  "geom_body", "nv", "qfrc_constraint", "point_contacts", "qpos", "qpos_before",
-                 "warnings")
+                 "warnings", "unstable_warnings")
 
     def __init__(self, plant: Plant) -> None:
         m, d = plant.model, plant.data
@@ -77,8 +77,10 @@ class _SensorViews:
         self.qfrc_constraint = d.qfrc_constraint
         self.qpos = d.qpos
         self.qpos_before = np.empty_like(d.qpos)  # the state before the step, to freeze at
-        # The warning counters of an unstable step (live views: mj_resetData zeroes them)
-        self.warnings = tuple(d.warning[k] for k in _UNSTABLE_WARNINGS)
+        # Every warning's counter (a live view: mj_resetData zeroes them), and the unstable
+        # step's warnings among them
+        self.warnings = d.warning.number
+        self.unstable_warnings = tuple(_UNSTABLE_WARNINGS)
         # No contact has torsional or rolling friction rows (condim <= 3): each contact's
         # rows are its force, so J^T of all contact rows is the contacts' joint torque.
         self.point_contacts = bool(m.geom_condim.max(initial=1) <= 3
@@ -197,8 +199,8 @@ class Plant(CameraRenders):
             self._apply_disturbance()
         np.copyto(v.qpos_before, v.qpos)
         mujoco.mj_step(self.model, d)
-        w_pos, w_vel, w_acc = v.warnings  # a few ints: ~0.5 us a step
-        if w_pos.number or w_vel.number or w_acc.number:
+        w, (pos, vel, acc) = v.warnings, v.unstable_warnings
+        if w[pos] or w[vel] or w[acc]:
             self._freeze(d.time - self.dt)
 
     def _freeze(self, t: float) -> None:

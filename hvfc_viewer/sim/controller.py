@@ -87,6 +87,7 @@ class Controller:
         self._stop, self._reason = state.at("safety.stop"), state.at("safety.reason")
         self._stops = state.at("safety.stops")
         self._contact = state.at("controller.contact")
+        self._written: tuple = (None, None, None)  # p, p_d, dp_d as last written
 
     # -- settings ------------------------------------------------------------------------
     @property
@@ -247,8 +248,18 @@ class Controller:
         compiled call (`control.compiled.simulated_step`): F_e read off the plant's wrist
         sensor (`sensors`: MjData's sensordata and the sensor frame's rotation), tau_e as
         written into `tau_e_input`, the row's truth columns written too."""
+        # p, p_d, dp_d are written only when they are other arrays than the tick before's:
+        # the loop's pixels are replaced when they change, never changed in place (a fixed
+        # target's p_d and the latest detection stay the same arrays for many ticks)
         v_p, _, _, v_p_d, v_dp_d = self._inputs_views
-        v_p[:], v_p_d[:], v_dp_d[:] = p, p_d, dp_d
+        last_p, last_p_d, last_dp_d = self._written
+        if p is not last_p:
+            v_p[:] = p
+        if p_d is not last_p_d:
+            v_p_d[:] = p_d
+        if dp_d is not last_dp_d:
+            v_dp_d[:] = dp_d
+        self._written = (p, p_d, dp_d)
         self._seen[()] = seen
         if self._law_id == lay.LAW_EXTENDED:
             self._axis[:], self._J_w[:] = self.model.tool_axis_terms()
@@ -260,6 +271,7 @@ class Controller:
 
     def _write_tick(self, p, seen: bool, F_e, tau_e, p_d, dp_d) -> None:
         """The tick's measurements and references into the step's TICK record."""
+        self._written = (None, None, None)  # (`step_simulated`'s: written anew there)
         v_p, v_F_e, v_tau_e, v_p_d, v_dp_d = self._inputs_views
         v_p[:], v_F_e[:], v_tau_e[:], v_p_d[:], v_dp_d[:] = p, F_e, tau_e, p_d, dp_d
         self._seen[()] = seen

@@ -88,6 +88,7 @@ class Loop:
             safe_stop=self._safe_stop)
         # the simulated plant with ideal sensors: a built-in law's tick in one compiled call
         self._sensors = plant.wrist_sensor()[0] if self.simulated and sensing.ideal else None
+        self._tau_e = controller.tau_e_input  # (a view: the plant's tau_e written into it)
         if self.simulated:
             controller.use_plant_sensors(*plant.wrist_sensor()[1])
         self.steps = 0
@@ -306,7 +307,7 @@ class Loop:
         F_true, F_e, tau_true, tau_e = self.sensing.forces(state, terms, dq,
                                                            controller.guard.last)
         p_true = self.camera.pixel(terms.x)  # the tool tip's true pixel
-        frame, p_meas, seen, first = self.sensing.look(t, p_true)
+        frame, p_meas, seen, first = self.sensing.look(t, terms.x)
         if first:
             controller.first_sight()
         p_d = self.target(t)
@@ -335,8 +336,8 @@ class Loop:
         t, q, dq = float(data.time), data.qpos.copy(), data.qvel.copy()
         began, began_cpu = time.perf_counter(), compute.cpu_start()
         terms = self.robot.terms(q, dq)
-        plant.external_torque(out=controller.tau_e_input)
-        frame, p_meas, seen, first = sensing.look_at(t, terms.x)
+        plant.external_torque(out=self._tau_e)
+        frame, p_meas, seen, first = sensing.look(t, terms.x)
         if first:
             controller.first_sight()
         p_d = self.target(t)

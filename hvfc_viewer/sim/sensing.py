@@ -102,6 +102,7 @@ class Sensing:
         self.p_last: np.ndarray | None = None  # the latest detection [px]
         self.marker_lost_frames = 0
         self._last_frame_index = -1
+        self._looked: tuple = (None, None, False, False)  # the last tick's `look`
         for part in (self.force_sensor, self.force_filter, self.observer, self.tau_e_filter):
             if part is not None:
                 part.reset()
@@ -116,6 +117,7 @@ class Sensing:
         self.stream = copy.deepcopy(stream)
         self.p_last = None if p_last is None else p_last.copy()
         self._last_frame_index = index
+        self._looked = (None, None, False, False)
 
     # -- forces --------------------------------------------------------------------------
     def forces(self, state: RobotState, terms, dq: np.ndarray, tau_last: np.ndarray):
@@ -148,11 +150,11 @@ class Sensing:
         return F_e if self.force_filter is None else self.force_filter(F_e)
 
     # -- vision --------------------------------------------------------------------------
-    def look(self, t: float, p_true: np.ndarray) -> tuple[Frame | None, np.ndarray | None,
-                                                          bool, bool]:
+    def look(self, t: float, x: np.ndarray) -> tuple[Frame | None, np.ndarray | None,
+                                                     bool, bool]:
         """(the latest delivered frame, its detection [px] or None, whether it shows the
-        marker, whether this is the first sight) at time t; `p_true` the tip's true pixel
-        (the projected vision's, and where an occluder is painted)."""
+        marker, whether this is the first sight) at time t; `x` [m, world] the tool tip,
+        whose true pixel the projected vision sees and where an occluder is painted."""
         device = self.sources.camera if self.sources is not None else None
         if device is not None:
             got = device.read()
@@ -161,12 +163,15 @@ class Sensing:
         elif self.stream.due(t):
             sc = self.scenario
             hidden = self.marker_hidden or (sc.occlusions and occluded(sc.occlusions, t))
+            p_true = self.camera.pixel(x)
             if self.vision == "render":
                 det = self._detect_rendered(p_true if hidden else None)
             else:
-                det = NOT_FOUND if hidden else Detection(True, p_true.copy())
+                det = NOT_FOUND if hidden else Detection(True, p_true)
             self._take(t, det)
         frame = self.stream.latest(t)
+        if frame is self._looked[0] and frame is not None:
+            return self._looked  # the same frame as the tick before: nothing new
         p_meas, seen, first = None, False, False
         if frame is not None:
             if frame.detection.found:
@@ -176,6 +181,7 @@ class Sensing:
             elif frame.index != self._last_frame_index:
                 self.marker_lost_frames += 1
             self._last_frame_index = frame.index
+        self._looked = (frame, p_meas, seen, False)  # (not the first sight again)
         return frame, p_meas, seen, first
 
     @property
@@ -184,12 +190,6 @@ class Sensing:
         between the simulator's F_e, tau_e and the controller's."""
         return self.simulated and not any((self.force_sensor, self.force_filter,
                                            self.observer, self.tau_e_filter))
-
-    def look_at(self, t: float, x: np.ndarray) -> tuple[Frame | None, np.ndarray | None,
-                                                        bool, bool]:
-        """`look`, the tool tip at x [m, world]: its true pixel made only for a frame
-        taken at t (the simulated tick's compiled call makes the logged one)."""
-        return self.look(t, self.camera.pixel(x) if self.stream.due(t) else None)
 
     def _take(self, t: float, det: Detection) -> None:
         """A frame exposed at t with its detection, into the stream (and the record)."""
