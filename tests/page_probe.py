@@ -151,6 +151,38 @@ PICTURE_JS = """() => {
           rect: [r.left, r.top, r.width, r.height], canvas};
 }"""
 
+# Text cut by its box: every visible button, label, and a button's label span, whose
+# content is wider than its box ([text, scrollWidth, clientWidth] of each; [] when none).
+CLIPPED_JS = """() => {
+  const out = [];
+  for (const el of document.querySelectorAll(
+      'button, label, .mantine-Button-label, .mantine-InputWrapper-label')) {
+    if (el.offsetParent === null || el.clientWidth === 0) continue;
+    if (el.scrollWidth > el.clientWidth + 1)
+      out.push([(el.textContent || '').trim().slice(0, 60), el.scrollWidth, el.clientWidth]);
+  }
+  return out;
+}"""
+
+# The panels over or beside the canvas [left, top, right, bottom] (CSS px): viser's docked
+# panel column(s), its bottom sheet on a phone, the notifications shown, the page's bar.
+PANELS_JS = """() => {
+  const out = [];
+  const add = (kind, el) => {
+    const r = el.getBoundingClientRect();
+    if (r.width > 0 && r.height > 0 && getComputedStyle(el).visibility !== 'hidden')
+      out.push({kind: kind, rect: [r.left, r.top, r.right, r.bottom]});
+  };
+  document.querySelectorAll('[data-dock-region]').forEach((el) => add('dock', el));
+  document.querySelectorAll('.mantine-Paper-root').forEach((el) => {
+    if (getComputedStyle(el).position === 'fixed') add('sheet', el);
+  });
+  document.querySelectorAll('.mantine-Notification-root').forEach((el) => add('notice', el));
+  const bar = document.getElementById('hvfc-phone-bar');
+  if (bar) add('bar', bar);
+  return out;
+}"""
+
 CANVAS_RATIO_JS = """() => { const c = window.__viserMutable.canvas;
   return c.width / c.getBoundingClientRect().width; }"""
 

@@ -18,7 +18,8 @@ viser's docked column, which folds to a strip by its own button. Buttons wrap th
 rather than cut it. viser's "Software WebGL rendering detected" notice never closes by
 itself and repeats the page's own one-line note: the page closes it.
 
-What the script did is left in `window.__hvfcPage` ({keys, folded, cameraView,
+On a phone the folded drawer hides the status: a bar at the screen's top copies it, with a
+help button. What the script did is left in `window.__hvfcPage` ({keys, folded, cameraView,
 noticeClosed}) for the tests (tests/test_page_layout.py).
 """
 
@@ -26,8 +27,9 @@ from __future__ import annotations
 
 import json
 
-from .labels import CAMERA_VIEW_LABEL, KEY_BUTTONS
+from .labels import CAMERA_VIEW_LABEL, CLOSE_HELP_LABEL, HELP_LABEL, KEY_BUTTONS
 
+STATUS_TEXT = "pixel error"  # the pinned status starts so (status.py): the phone's bar copies it
 PHONE_WIDTH_PX = 576  # [CSS px] viser's mobile breakpoint (36em): the panel a bottom sheet
 VISER_SOFTWARE_NOTICE = "Software WebGL rendering detected"
 # viser's keyboard camera controls (CameraControls.tsx), by KeyboardEvent.code
@@ -42,7 +44,10 @@ PAGE_CSS = """
   height: auto; text-align: center; line-height: 1.2; }
 """
 
-_CONFIG = {"keys": {k: list(v) for k, v in KEY_BUTTONS.items()},
+# Esc presses the help's own close button (viser's modals close only from the server)
+PAGE_KEYS = KEY_BUTTONS | {"Escape": (CLOSE_HELP_LABEL,)}
+_CONFIG = {"keys": {k: list(v) for k, v in PAGE_KEYS.items()}, "help": HELP_LABEL,
+           "status": STATUS_TEXT,
            "cameraKeys": list(CAMERA_KEYS), "phonePx": PHONE_WIDTH_PX,
            "cameraView": CAMERA_VIEW_LABEL, "notice": VISER_SOFTWARE_NOTICE}
 
@@ -123,6 +128,35 @@ PAGE_JS = """(() => {
   };
   let tries = 0;
   const timer = setInterval(() => { if (tidy() || ++tries > 240) clearInterval(timer); }, 250);
+  // A phone's folded drawer hides the status: a bar at the screen's top copies it, with
+  // the help button (it presses the panel's)
+  const bar = () => {
+    let el = document.getElementById('hvfc-phone-bar');
+    if (!phone()) { if (el) el.remove(); return; }
+    if (!document.body) return;
+    const status = [...document.querySelectorAll('p')].find((d) =>
+      (d.textContent || '').trim().startsWith(CFG.status));
+    if (!el) {
+      el = document.createElement('div');
+      el.id = 'hvfc-phone-bar';
+      Object.assign(el.style, {position: 'fixed', left: '0', top: '0', right: '0',
+        zIndex: '20', background: 'rgba(255,255,255,0.92)', font: '12px sans-serif',
+        padding: '4px 6px', display: 'flex', gap: '6px', alignItems: 'flex-start'});
+      const text = document.createElement('div');
+      text.style.flex = '1';
+      const help = document.createElement('button');
+      help.textContent = '?';
+      help.title = CFG.help;
+      help.setAttribute('aria-label', CFG.help);
+      Object.assign(help.style, {width: '28px', height: '28px', borderRadius: '14px',
+        border: 'none', background: '#228be6', color: '#fff', fontWeight: 'bold'});
+      help.addEventListener('click', () => { const b = button([CFG.help]); if (b) b.click(); });
+      el.append(text, help);
+      document.body.appendChild(el);
+    }
+    if (status) el.firstChild.innerHTML = status.innerHTML;
+  };
+  setInterval(bar, 500);
 })();"""
 
 
