@@ -290,3 +290,58 @@ def test_a_newcomers_first_minute(served):
             panel.screenshot(path=figure("panel.png"))
     finally:
         context.close()
+
+
+# -- the geometry and the marks behind the layout, without a browser --------------------
+def test_marks_are_drawn_two_screen_pixels_wide_at_the_size_shown():
+    """The detection's ring on a panel drawn 130 px tall (the light page's small panel at
+    720 px) and on a camera view's picture shown at 0.3 screen px per pixel: its line is
+    at least LINE_PX screen pixels wide; settled on one pixel, the cross keeps clear of
+    the ring (its nearest pixel outside the ring's line)."""
+    import cv2
+
+    from hvfc_viewer.app.picture_overlays import LINE_PX, RING_RGB, draw_marks
+
+    p = np.array([320.0, 240.0])
+    for (h, w), scale, screen in (((130, 173), 130 / 480, 1.0), ((480, 640), 1.0, 0.3)):
+        out = draw_marks(np.zeros((h, w, 3), np.uint8), p, p, [], scale, screen)
+        c = (p + 0.5) * scale - 0.5
+        row = out[int(round(c[1])), :, :]
+        ring = np.nonzero((np.abs(row.astype(int) - RING_RGB).max(axis=1) < 60)
+                          & (np.arange(w) > c[0]))[0]
+        assert ring.size * screen >= LINE_PX - 0.5, (h, ring)
+        yellow = cv2.inRange(out, np.array([150, 130, 0]), np.array([255, 255, 80]))
+        v, u = np.nonzero(yellow)
+        nearest = np.hypot(u - c[0], v - c[1]).min()
+        assert nearest > ring.max() - c[0], (nearest, ring)
+
+
+def test_the_picture_in_picture_moves_off_the_tip():
+    """A tip behind the lower-left panel: that corner hides it, the upper-left does not;
+    a narrow canvas caps the panel at half its width."""
+    import math
+
+    import viser.transforms as vtf
+
+    from hvfc_viewer.app.camera_view import pip_panel
+    from hvfc_viewer.app.pip_place import PIP_TIP_CLEARANCE, pip_hides, pip_in_corner, pip_share
+
+    position, fov, aspect = np.array([0.0, -2.0, 0.5]), math.radians(50.0), 1.33
+    R = vtf.SO3.from_x_radians(-math.pi / 2).as_matrix()  # looking along +y, z up
+    share = pip_share("small", aspect, 640, 480)
+    base = pip_panel(640, 480, position, R, fov, aspect, share)
+    tip = position + 10.0 * (base.center - position)  # behind the panel's centre
+    assert pip_hides(base, tip, position, fov, PIP_TIP_CLEARANCE)
+    upper = pip_in_corner(base, "upper-left", R, fov, aspect)
+    assert not pip_hides(upper, tip, position, fov, PIP_TIP_CLEARANCE)
+    assert (R.T @ (upper.center - position))[1] < (R.T @ (base.center - position))[1]
+    assert share == 0.36
+    assert pip_share("small", 0.476, 640, 480) == pytest.approx(0.5 * 0.476 * 0.75)
+
+
+def test_a_flat_plot_keeps_a_readable_range():
+    from hvfc_viewer.app.plots import MIN_TOP, y_range
+
+    assert y_range(np.full(50, 3.781), MIN_TOP["pixel"]) == (0.0, pytest.approx(4.1591))
+    assert y_range(np.full(50, 0.02), MIN_TOP["pixel"]) == (0.0, 2.0)
+    assert y_range(np.array([np.nan, 1.0]), 0.5) == (0.0, pytest.approx(1.1))

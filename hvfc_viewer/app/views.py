@@ -20,7 +20,6 @@ recorded in `stream_error`, and the stream goes on while the browser is connecte
 
 from __future__ import annotations
 
-import dataclasses
 import math
 import threading
 import time
@@ -35,17 +34,17 @@ from ..rig.camera import PinholeCamera
 from ..sim.realtime import DISPLAY_SCALES
 from .camera_frames import CameraFrame, ScenePicture
 from .camera_picture import Picture
-from .camera_view import (
-    PIP_DISTANCE,
-    PIP_MARGIN,
-    ImagePanel,
-    Letterbox,
-    ViewerPose,
-    camera_pose,
-    pip_panel,
-    pose_matches,
-)
+from .camera_view import ImagePanel, Letterbox, ViewerPose, camera_pose, pip_panel, pose_matches
 from .labels import CAMERA_VIEW_LABEL, ORBIT_VIEW_LABEL
+from .pip_place import (
+    PIP_CORNERS_TALL,
+    PIP_CORNERS_WIDE,
+    PIP_SIZES,
+    PIP_TIP_CLEARANCE,
+    pip_hides,
+    pip_in_corner,
+    pip_share,
+)
 from .software_gl import LIGHT_PAGE_NOTE, lighten_if_software
 
 # A browser can leave while its stream thread is sending to it; viser drops what is sent
@@ -53,18 +52,10 @@ from .software_gl import LIGHT_PAGE_NOTE, lighten_if_software
 warnings.filterwarnings("ignore", message=r"Queued a \w+ on a closed connection",
                         category=UserWarning)
 
-__all__ = ["CAMERA_VIEW_LABEL", "ORBIT_VIEW_LABEL", "ClientView", "display_scale"]
+__all__ = ["CAMERA_VIEW_LABEL", "ORBIT_VIEW_LABEL", "PIP_SIZES", "ClientView", "display_scale"]
 
 IMAGE_NODE = "/camera_image"
-PIP_SIZES = {"small": 0.36, "large": 0.72}  # share of the canvas height
-PIP_WIDTHS = {"small": 0.5, "large": 0.9}  # and at most this share of its width
 PIP_CHOICES = ("small", "large", "hidden")
-# The corners the picture-in-picture may take, in order, the first that does not hide the
-# tool tip: a wide canvas has the panel beside it; a tall one (a phone) has viser's
-# bottom sheet over its lower edge
-PIP_CORNERS_WIDE = ("lower-left", "upper-left", "lower-right", "upper-right")
-PIP_CORNERS_TALL = ("upper-left", "upper-right", "lower-left", "lower-right")
-PIP_TIP_CLEARANCE = 0.04  # share of the canvas height kept between the tip and the panel
 PING_KEY = "hvfc_viewer.ping"
 PING_TIMEOUT = 2.0  # [s] a browser that does not answer gets the next frame anyway
 PING_ROUND_TRIPS = 1  # frames a page draws between two images (its frames paced: software_gl)
@@ -72,37 +63,6 @@ MIN_IMAGE_PERIOD = 1.0 / 15.0  # [s] and at least this long (a fast page, a slow
 JPEG_QUALITY = 85
 LIGHT_PAGE_ORDER = 1e6  # the lighter page's note: after every folder of the panel
 SNAP_BACK_PERIOD = 0.25  # [s] a camera view puts a moved camera back at most this often
-
-
-def pip_share(size: str, aspect: float, W: int, H: int) -> float:
-    """The share of the canvas height a picture-in-picture panel of `size` takes: PIP_SIZES's,
-    less on a canvas (width / height `aspect`) too narrow for it to stay within PIP_WIDTHS
-    of its width."""
-    return min(PIP_SIZES[size], PIP_WIDTHS[size] * aspect * H / W)
-
-
-def pip_in_corner(panel: ImagePanel, corner: str, R: np.ndarray, fov_y: float,
-                  aspect: float) -> ImagePanel:
-    """The lower-left panel of `pip_panel` moved to `corner` ("upper-right", ...) of the
-    view (the viewer's rotation R, vertical field of view fov_y [rad], canvas aspect)."""
-    half_h = PIP_DISTANCE * math.tan(0.5 * fov_y)
-    margin = 2.0 * half_h * PIP_MARGIN
-    dx = 2.0 * half_h * aspect - 2.0 * margin - panel.render_width if "right" in corner else 0.0
-    dy = -(2.0 * half_h - 2.0 * margin - panel.render_height) if "upper" in corner else 0.0
-    return dataclasses.replace(panel, center=panel.center + np.asarray(R, float) @ [dx, dy, 0.0])
-
-
-def pip_hides(panel: ImagePanel, point, position, fov_y: float, clearance: float) -> bool:
-    """Whether `panel` covers world point `point` [m] for a viewer at `position`, or comes
-    within `clearance` (a share of the canvas height) of it."""
-    p = panel.R.T @ (np.asarray(point, float) - np.asarray(position, float))
-    if p[2] <= 1e-9:
-        return False  # behind the viewer: not on the canvas
-    q = p[:2] * PIP_DISTANCE / p[2]
-    c = panel.R.T @ (panel.center - np.asarray(position, float))
-    pad = clearance * 2.0 * PIP_DISTANCE * math.tan(0.5 * fov_y)
-    return bool(abs(q[0] - c[0]) < 0.5 * panel.render_width + pad
-                and abs(q[1] - c[1]) < 0.5 * panel.render_height + pad)
 
 
 def display_scale(drawn_height: float, height: int) -> int:
