@@ -12,6 +12,12 @@ Times, on the default scenario's state 3 s into the run (the tool pressing on th
       the law, the marker-loss handling, the safety layer, the guard and the log row, in
       one compiled call)
   (e'') `robot.terms` and the controller's whole Python step (`Controller.step`)
+  (e''') the compiled call of the loop's simulated tick (`compiled.simulated_step`: F_e off
+      the plant's wrist sensor, the row's truth, then (e')'s step), after `robot.terms`
+  (g) the headless tick (`Loop.tick`, projected vision, pressing, no log) against its floor:
+      mj_step in contact (its state put back after each step, as bench_rig.py does), the
+      raw Pinocchio calls (a) and the compiled call of (e''') without `robot.terms`; the
+      real-time factor each would give
   (f) the headless real-time factor of `runner.run` on assets/scenarios/default.toml with
       projected vision, and with rendered vision read out as the window around the last
       detection (`hvfc run`'s default) and as full frames (median of `--runs` runs).
@@ -27,6 +33,7 @@ in steps (up to 2x here), and figures in refs stay comparable across them.
 from __future__ import annotations
 
 import argparse
+import copy
 import dataclasses
 import os
 import statistics
@@ -34,10 +41,11 @@ import time
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
+import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
 import pinocchio as pin  # noqa: E402
 
-from hvfc_viewer.control.compiled import controller_step  # noqa: E402
+from hvfc_viewer.control.compiled import controller_step, simulated_step  # noqa: E402
 from hvfc_viewer.control.law import Measurements, References, desired_force, hvfc  # noqa: E402
 from hvfc_viewer.paths import ASSETS_DIR  # noqa: E402
 from hvfc_viewer.sim.loop import Loop  # noqa: E402
@@ -134,6 +142,22 @@ def main() -> None:
         c._write_tick(meas.p, True, meas.F_e, meas.tau_e, ref.p_d, still)
         controller_step(t.J, t.M, t.C, t.dJ, t.g, t.x, q, dq, tick, params, state, row)
 
+    records, sensors = c._records.buf.copy(), loop._sensors  # (a copy: the loop's own stay)
+
+    def simulated(t):
+        simulated_step(t.J, t.M, t.C, t.dJ, t.g, t.x, q, dq, *sensors, records, row)
+
+    ticking = pressing_state()[0]  # a loop of its own, ticked on
+    plant = ticking.plant
+    md, qc, tau_c = plant.model, copy.copy(plant.data), plant.data.ctrl.copy()
+    q_c = qc.qpos.copy()
+
+    def contact_step():
+        qc.ctrl[:] = tau_c
+        mujoco.mj_step(md, qc)
+        qc.qpos[:] = q_c
+        qc.qvel[:] = 0.0
+
     def controller_step_python():
         c.step(0.0, robot.terms(q, dq), q, dq, meas.p, True, meas.F_e, meas.tau_e, ref.p_d,
                still, row)
@@ -147,6 +171,10 @@ def main() -> None:
         "e": step,
         "l": loop_step,
         "s": controller_step_python,
+        "y": lambda: simulated(robot.terms(q, dq)),
+        "z": lambda: simulated(terms),
+        "mj": contact_step,
+        "tick": ticking.tick,
     }, args.reps, args.batch)
     c.restore_state(saved)
     a, b, c, g, e, lp = (us[k] for k in "abcdel")
@@ -169,6 +197,14 @@ def main() -> None:
     print(f"      ratio e' / a                 {lp / a:7.2f}         (<= {TARGETS['ratio']:g})")
     sp = us["s"]
     print(f"  (e'') Controller.step            {sp:7.2f} {sp / r:6.1f}")
+    y = us["y"]
+    print(f"  (e''') the simulated tick's call {y:7.2f} {y / r:6.1f}")
+    tick_us, floor = us["tick"], us["mj"] + a + us["z"]
+    print(f"  (g) the headless tick            {tick_us:7.2f} {tick_us / r:6.1f}  "
+          f"{1e3 / tick_us:5.1f}x real time")
+    print(f"      its floor: mj_step {us['mj']:.2f} + raw Pinocchio {a:.2f} + the compiled "
+          f"call {us['z']:.2f} = {floor:.2f} us, {1e3 / floor:5.1f}x; tick / floor "
+          f"{tick_us / floor:.2f}")
     if args.no_rtf:
         return
     print(f"headless real-time factor, {args.seconds:g} s simulated, median of {args.runs} runs")

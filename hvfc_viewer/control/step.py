@@ -218,7 +218,7 @@ def _plant_readings(x, sensordata, ft_xmat, t, P, row):
     [N, world] off the wrist sensor (rig/plant.py `Plant.wrist_force`'s arithmetic: the
     flange's force less the hand's m (a - g), turned into the world), into `t.meas.F_e`;
     the row's truth columns (F_e, tau_e as measured, the tip's true pixel by eq. 2, the
-    latest detection or NaN)."""
+    latest detection or NaN, the surface's offset 0)."""
     ps, m, r = P.plant, t.meas, row.view(LOG_ROW)[0]
     fa, aa, mass = int(ps.force_adr), int(ps.acc_adr), ps.hand_mass
     f0 = sensordata[fa] - mass * sensordata[aa]
@@ -240,6 +240,8 @@ def _plant_readings(x, sensordata, ft_xmat, t, P, row):
     seen = m.seen > 0.0
     r.p_meas[0] = m.p[0] if seen else np.nan
     r.p_meas[1] = m.p[1] if seen else np.nan
+    for i in range(3):  # the surface where the scene put it (the caller writes a moved one)
+        r.surface_offset[i] = 0.0
 
 
 @njit(f"boolean({_A2}, {_A2}, {_A2}, {_A2}, {_A1}, {_A1}, {_A1}, {_A1}, {_A1}, {_A1}, "

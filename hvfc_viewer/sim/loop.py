@@ -348,7 +348,7 @@ class Loop:
         tau = controller.step_simulated(terms, q, dq, p, seen, p_d, dp_d, self._sensors, row)
         compute.add(time.perf_counter() - began, began_cpu)
         self.arm.write(tau)
-        self._after_write(row)
+        self._after_write(row, surface=bool(self.scenario.surface_motions))
         row[_T] = t
         self._ticked(row, terms, frame, p_meas, None)
 
@@ -374,16 +374,18 @@ class Loop:
             return str(exc)
         return None
 
-    def _after_write(self, row: np.ndarray) -> None:
+    def _after_write(self, row: np.ndarray, surface: bool = True) -> None:
         """The plant after the command: a safe stop if its physics failed, and the row's
-        truth of contact and of the surface's offset; a real robot: the rig follows it."""
+        truth of contact and of the surface's offset (`surface`: False when the compiled
+        tick wrote it); a real robot: the rig follows it."""
         if self.simulated:
             plant = self.plant
             if plant.unstable is not None and self.controller.stop_unstable():
                 self._stopped_seen = True  # the plant froze: never a silent reset
                 self.note("safe_stop", reason=self.safety_reason, detail=plant.unstable)
             row[_CONTACT], row[_LINK_CONTACT] = plant.contact_truth()
-            row[_SURFACE] = plant.surface_offset() if self.scenario.surface_motions else 0.0
+            if surface:
+                row[_SURFACE] = plant.surface_offset() if self.scenario.surface_motions else 0.0
         else:  # a real robot: no truth of contact; the page's view of its posture
             self.rig.after_write()
             row[_CONTACT] = row[_LINK_CONTACT] = np.nan
