@@ -210,7 +210,7 @@ def test_a_log_slider_lands_on_the_nicest_number_of_its_step():
 def test_restore_defaults_after_extreme_gains_then_a_click_reaches_its_target(app, client):
     sc = app.scenario
     client.send_gui_value("law", "pvfc")
-    client.send_gui_value("K_s", math.log10(2e-3))
+    client.send_gui_value("K_s", -2.70)  # (its top: 2e-3)
     client.send_gui_value("K_v", 0.0)
     client.send_gui_value("K_I", 0.0)
     client.send_gui_value("f_d [N]", 30.0)
@@ -223,7 +223,7 @@ def test_restore_defaults_after_extreme_gains_then_a_click_reaches_its_target(ap
                what="the scenario's gains, f_d and law")
     time.sleep(0.3)  # the sliders' own callbacks have run: the gains stay exact
     assert app.loop.gains.as_dict() == sc.gains.as_dict()
-    assert client.gui_element("K_s")["value"] == pytest.approx(math.log10(1.2e-4))
+    assert client.gui_element("K_s")["value"] == -3.92  # (its grid: the gain stays exact)
     assert client.gui_element("law")["value"] == sc.law
     assert client.gui_element("target")["value"] == "click"
     if app.loop.stopped:  # (the extreme gains may have stopped it before the restore)

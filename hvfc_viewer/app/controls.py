@@ -1,8 +1,8 @@
 """The page's panel, top to bottom: the SAFE STOP banner and the pinned status (status.py),
 the help button (help.py), the pause/resume toggle and reset, then tabs: Run (law, target
-mode, the gizmo's link, the occlusion fault, restore defaults, the legend), Gains
-(gain_controls.py), and the tabs the page adds (Record, Plots). The status stays at the
-top whatever tab is open; each browser's own view controls go between reset and the tabs
+mode, the gizmo's link, the occlusion fault, restore defaults), Gains (gain_controls.py),
+and the tabs the page adds (Record, Plots); then the legend. The status stays at the top
+whatever tab is open; each browser's own view controls go between reset and the tabs
 (`view_order`).
 
 What a browser sends has passed the page's input funnel (inputs.py: of the control's type,
@@ -33,6 +33,7 @@ from ..sim.scenario import TargetConfig
 from .gain_controls import BD_SCALE_MAX, KD_SCALE_MAX, LABELS, GainControls
 from .help import Help
 from .labels import PAUSE_LABEL, RESET_LABEL, RESTORE_DEFAULTS_LABEL, RESUME_LABEL
+from .picture_overlays import LEGEND  # (every mark of both views, in its colour)
 from .status import Status
 
 __all__ = ["BD_SCALE_MAX", "GRAB_LINKS", "KD_SCALE_MAX", "LABELS", "LEGEND",
@@ -46,15 +47,6 @@ RESET_HINT = ("Back to the scenario's start: the arm's posture, the target and i
 RESTORE_HINT = ("The scenario's gains, f_d, law and target mode again (the arm stays where "
                 "it is; reset starts it over).")
 REFUSED_KEPT = 50  # refused inputs remembered (newest last)
-LEGEND = (
-    "<span style='color:#3c8cff'>**blue line**</span> zeta, the camera's line of sight "
-    "to the tip (the force loop's axis) &nbsp; "
-    "<span style='color:#ff7800'>**orange arrow**</span> F_e, the contact force &nbsp; "
-    "<span style='color:#c800c8'>**magenta arrow**</span> the push from the gizmo &nbsp; "
-    "<span style='color:#d4b000'>**yellow cross**</span> the target pixel p_d (a ball on "
-    "the surface in 3D) &nbsp; <span style='color:#1fa01f'>**green circle**</span> the "
-    "detected marker. Click the camera image or the surface to set p_d."
-)
 # A refusal's reason answers "why did my click do nothing?"; the admission of a target
 # pixel (is its camera ray on the surface, at a point the tool can reach) is a callable
 # (u, v) -> reason or None, set on `Controls.admission`; that of an ellipse (every point
@@ -132,9 +124,11 @@ class Controls:
                      "holds its place and its force; it resumes when the marker is seen.")
             self.restore = gui.add_button(RESTORE_DEFAULTS_LABEL, icon=viser.Icon.RESTORE,
                                           hint=RESTORE_HINT)
-            self.legend = gui.add_markdown(LEGEND)
         with self.tabs.add_tab("Gains", viser.Icon.ADJUSTMENTS):
             self.gains = GainControls(gui, sc.gains, sc.force.f_d)
+        # after the tabs (whichever is open, its controls stay above the fold), and in the
+        # help
+        self.legend = gui.add_markdown(LEGEND)
         self.sliders = self.gains.sliders
         # Callbacks are `async`: viser runs them in order on its event loop. They only
         # validate and queue commands, so they never block it.

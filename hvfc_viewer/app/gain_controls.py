@@ -70,6 +70,13 @@ def readable(x: float) -> str:
     return f"{round_significant(x):g}"
 
 
+def log_range(name: str) -> tuple[float, float]:
+    """A log slider's ends [decades]: on its step's grid, inside the gain's range."""
+    lo, hi = math.log10(LOG_MIN[name]), math.log10(float(GAIN_MAX[name]))
+    return (math.ceil(round(lo / LOG_STEP, 6)) * LOG_STEP,
+            math.floor(round(hi / LOG_STEP, 6)) * LOG_STEP)
+
+
 def _decade_marks(lo: float, hi: float) -> tuple[tuple[float, str], ...]:
     """A log slider's marks: each decade between lo and hi, labelled with its value."""
     first, last = math.ceil(math.log10(lo) - 1e-9), math.floor(math.log10(hi) + 1e-9)
@@ -86,11 +93,11 @@ class GainControls:
         self.values = gui.add_markdown(self.values_text(defaults, f_d_default))
         self.sliders: dict[str, viser.GuiSliderHandle] = {}
         for name in LOG_GAINS:
-            lo, hi = LOG_MIN[name], float(GAIN_MAX[name])
+            lo, hi = log_range(name)
             value = self._gain(defaults, name)
             self.sliders[name] = gui.add_slider(
-                LABELS[name], math.log10(lo), math.log10(hi), LOG_STEP,
-                self.slider_value(name, defaults, f_d_default), marks=_decade_marks(lo, hi),
+                LABELS[name], lo, hi, LOG_STEP, self.slider_value(name, defaults, f_d_default),
+                marks=_decade_marks(LOG_MIN[name], float(GAIN_MAX[name])),
                 hint=self.hint(name, value, log=True))
             self._exact[name] = (self.sliders[name].value, value)
         self.sliders["f_d"] = gui.add_slider(LABELS["f_d"], *F_D_RANGE, 0.5, float(f_d_default),
@@ -125,7 +132,7 @@ class GainControls:
             value = f_d if name == "f_d" else GainControls._gain(gains, name)
             unit = UNITS[name] if not UNITS[name].startswith("x") else "x"
             parts.append(f"{name} **{readable(value)}**" + (f" {unit}" if unit else ""))
-        return " · ".join(parts)
+        return "<span style='font-size:12px'>" + " · ".join(parts) + "</span>"
 
     def value_of(self, name: str) -> float:
         """The gain (or f_d, or scale) that slider `name`'s value sets."""
@@ -135,18 +142,20 @@ class GainControls:
         exact = self._exact.get(name)
         if exact is not None and exact[0] == x:  # the slider put at a gain: that gain
             return exact[1]
-        lo, hi = LOG_MIN[name], float(GAIN_MAX[name])
-        return min(max(nicest(x), lo), hi)
+        return min(max(nicest(x), LOG_MIN[name]), float(GAIN_MAX[name]))
 
     def slider_value(self, name: str, gains: Gains, f_d: float) -> float:
-        """The slider value that shows `gains`' (or f_d's) quantity `name`."""
+        """The slider value that shows `gains`' (or f_d's) quantity `name`: for a log
+        slider the grid's point nearest log10 of the gain (its box shows -3.92, not
+        -3.9208188; the gain stays exact: `show`)."""
         if name == "f_d":
             return float(f_d)
         value = self._gain(gains, name)
         if name not in LOG_GAINS:
             return value
-        lo, hi = math.log10(LOG_MIN[name]), math.log10(float(GAIN_MAX[name]))
-        return min(max(math.log10(value), lo), hi)  # (a scenario's gain below the slider)
+        lo, hi = log_range(name)
+        x = round(round(math.log10(value) / LOG_STEP) * LOG_STEP, 6)
+        return min(max(x, lo), hi)  # (a scenario's gain beyond the slider: at its end)
 
     def show(self, gains: Gains, f_d: float) -> None:
         """Put the sliders at `gains` and `f_d` (the gains they set are these exactly)."""

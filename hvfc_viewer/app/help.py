@@ -11,6 +11,7 @@ import threading
 import viser
 
 from .labels import CLOSE_HELP_LABEL, HELP_LABEL, PAUSE_LABEL, RESET_LABEL, RESUME_LABEL
+from .picture_overlays import LEGEND
 
 HELP_TITLE = "What am I looking at?"
 PAPER = ("A Unified Framework of Hybrid Vision-Force Control With Nullspace Compliance "
@@ -60,7 +61,8 @@ def law_line(name: str) -> str:
 def help_text(laws: tuple[str, ...]) -> str:
     """The help's text, with a line for each of `laws`."""
     return "\n\n".join([
-        IDEA, "**The laws** (Run tab):\n\n" + "\n".join(law_line(n) for n in laws),
+        IDEA, "**The marks:** " + LEGEND,
+        "**The laws** (Run tab):\n\n" + "\n".join(law_line(n) for n in laws),
         "**What you can do:**\n\n" + HOW, "**Keys:** " + KEYS,
         f"From *\"{PAPER}\"*; the docs are in `docs/` (start with `docs/page.md`)."])
 
@@ -88,9 +90,9 @@ class Help:
                 return
             modal = client.gui.add_modal(HELP_TITLE)
             self._open[cid] = modal
-        with modal:
-            client.gui.add_markdown(self.text)
+        with modal:  # (the close button first: the text may be taller than the screen)
             close = client.gui.add_button(CLOSE_HELP_LABEL, icon=viser.Icon.X)
+            client.gui.add_markdown(self.text)
         close.on_click(lambda _event: self.close(cid))
 
     def forget(self, client_id: int) -> None:

@@ -12,9 +12,8 @@ import threading
 
 import viser
 
-WAITING_TEXT = "*waiting for the camera...* (the first image can take a few seconds)"
-CLICK_TEXT = ("👉 **Click the camera image to move the tip** (or click the surface; "
-              "the help says more)")
+WAITING_TEXT = "*waiting for the camera...*"
+CLICK_TEXT = "**Click the camera image to move the tip.**"
 
 
 class Hints:

@@ -1,10 +1,10 @@
 """The panel's pinned status and its SAFE STOP banner.
 
 The status (`Status.line`, a markdown at the panel's top) says in two lines what a user
-checks first: the pixel error, |F_e| against f_d, contact, the marker, the law, the
-real-time factor and the time; a third line appears only for what needs attention (the
-safety layer acting, servoing faded, the line of sight grazing, the last refused input for
-REFUSAL_SHOWN_S). Its text starts with "pixel error".
+checks first: the pixel error, |F_e| against f_d, the time; contact, the marker, the law
+and the real-time factor (RTF; "paused" while paused). A further line appears only for
+what needs attention (the safety layer acting, servoing faded, the line of sight grazing,
+the last refused input for REFUSAL_SHOWN_S). Its text starts with "pixel error".
 
 The banner (`Status.banner`, a markdown above the status, hidden unless the arm is in a
 safe stop) names the stop's reason and what clears it (reset); every connected browser is
@@ -24,6 +24,7 @@ from ..sim.realtime import Published
 
 REFUSAL_SHOWN_S = 15.0  # [s] the last refused input stays in the status this long
 STOP_NOTE_SECONDS = 15.0  # [s] a safe stop's notification closes itself after this
+LINE_STYLE = "font-size:12px"  # two lines of the panel's width
 BANNER_STYLE = ("color:#fff;background:#c80000;padding:2px 6px;border-radius:4px;"
                 "font-weight:bold")
 
@@ -55,14 +56,14 @@ class Status:
         s = pub.snapshot
         zn = abs(float(s.zeta @ surface_normal))
         pace = ("**paused**" if pub.paused else
-                f"real-time **{pub.rtf:.2f}x**" + (" (slow)" if pub.behind else ""))
+                f"RTF **{pub.rtf:.2f}**" + (" slow" if pub.behind else ""))
         lines = [
             f"pixel error **{np.linalg.norm(s.p_true - s.p_d):.2f} px** · "
-            f"\\|F_e\\| **{np.linalg.norm(s.F_e):.2f} N** / f_d {s.f_d:g} N · "
-            f"contact {'**yes**' if s.in_contact else 'no'} · "
-            f"marker {'seen' if s.p_meas is not None else '**lost**'}",
-            f"law **{s.law}** · {pace} · t {s.t:.2f} s"
-            + (" · **SAFE STOP**" if s.stopped else ""),
+            f"\\|F_e\\| **{np.linalg.norm(s.F_e):.2f}** / {s.f_d:g} N · t {s.t:.1f} s",
+            ("**SAFE STOP** · " if s.stopped else "")
+            + f"contact {'**yes**' if s.in_contact else 'no'} · "
+            f"marker {'seen' if s.p_meas is not None else '**lost**'} · "
+            f"**{s.law}** · {pace}",
         ]
         notes = []
         if s.safety_active and not s.stopped:
@@ -77,7 +78,8 @@ class Status:
         if self._refused and time.monotonic() - self._refused[1] < REFUSAL_SHOWN_S:
             notes.append(f"last refused input: {self._refused[0]}")
         self._show_stop(s.safety_reason if s.stopped else None, gains_changed)  # (first)
-        self.line.content = "  \n".join(lines + notes)
+        self.line.content = "  \n".join(f"<span style='{LINE_STYLE}'>{line}</span>"
+                                         for line in lines + notes)
 
     def _show_stop(self, reason: str | None, gains_changed: bool) -> None:
         if reason is None:
