@@ -3,7 +3,8 @@
 One server and one page (1280x800) for the module, put back before and after each test
 as it was opened (`known_state`): clicks through the camera view, on the surface in the 3D
 view, on the picture-in-picture image after orbiting; the camera image the page shows
-changing, counted in the page; the page at 1280x720. Timeouts are in seconds of a quiet
+changing, counted in the page; the page at 1280x720 (the layout at every size, the keys:
+tests/test_page_layout.py). Timeouts are in seconds of a quiet
 machine (conftest's `scaled`); how often the page shows an image is the benchmark's
 (benchmarks/bench_server.py --browser), not a test's.
 Outside CI the module skips when there is no chromium; with CI=true it must run.
@@ -33,7 +34,15 @@ from viser_client import free_port
 
 from hvfc_viewer.app.camera_view import Letterbox, ViewerPose
 from hvfc_viewer.app.controls import start_ellipse
+from hvfc_viewer.app.labels import (
+    CAMERA_VIEW_LABEL,
+    HELP_LABEL,
+    ORBIT_VIEW_LABEL,
+    PAUSE_LABEL,
+    RESET_LABEL,
+)
 from hvfc_viewer.app.page import IMAGE_NODE, App
+from hvfc_viewer.app.page_script import STATUS_TEXT
 from hvfc_viewer.app.picture_overlays import ZETA_RGB
 from hvfc_viewer.app.software_gl import (
     FPS_QUERY,
@@ -43,7 +52,6 @@ from hvfc_viewer.app.software_gl import (
     MSAA_QUERY,
     SOFTWARE_FPS,
 )
-from hvfc_viewer.app.views import CAMERA_VIEW_LABEL, ORBIT_VIEW_LABEL
 
 IN_CI = os.environ.get("CI", "").lower() == "true"
 ARTIFACTS = pathlib.Path(__file__).resolve().parent.parent / "artifacts"
@@ -365,35 +373,31 @@ def test_a_page_without_a_gpu_switches_itself_to_the_lighter_page(session):
 
 
 def test_the_page_is_usable_at_1280x720(session):
-    """Status, camera image and controls in view without scrolling; the plots fold."""
+    """Status, help, camera image and run buttons in view without scrolling (the other
+    sizes, and the text of every control: tests/test_page_layout.py)."""
     app, browser, _page, _view = session
     context = new_context(browser, {"width": 1280, "height": 720})
     try:
         page = context.new_page()
         open_probed(page, f"http://127.0.0.1:{app.port}")
-        page.get_by_text("real-time factor").first.wait_for(timeout=ms(30))
+        page.get_by_text(STATUS_TEXT).first.wait_for(timeout=ms(30))
 
         def in_view(locator):
             b = locator.bounding_box()
             return b is not None and b["y"] >= 0 and b["y"] + b["height"] <= 720 \
                 and b["x"] >= 0 and b["x"] + b["width"] <= 1280
 
-        for what in (page.get_by_text("real-time factor").first,
-                     page.get_by_text("zeta, the camera's line of sight").first,
+        for what in (page.get_by_text(STATUS_TEXT).first,
+                     page.get_by_role("button", name=HELP_LABEL),
                      page.get_by_role("button", name=CAMERA_VIEW_LABEL),
-                     page.get_by_role("button", name="pause"),
-                     page.get_by_role("button", name="reset")):
+                     page.get_by_role("button", name=PAUSE_LABEL, exact=True),
+                     page.get_by_role("button", name=RESET_LABEL, exact=True)):
             assert in_view(what), what
         # the picture-in-picture image, corner to corner, inside the canvas and the window
         left, top, width, height = page.evaluate(CANVAS_RECT_JS)
         for u, v in ((0.0, 0.0), (639.0, 479.0)):
             x, y = page.evaluate(IMAGE_POINT_JS, [IMAGE_NODE, u, v, 640, 480])
             assert 0 <= x <= min(1280, left + width) and 0 <= y <= min(720, top + height)
-        # the plots fold: their folder closes and opens
-        plots = page.get_by_text("Plots", exact=True).first
-        plots.click()
-        page.get_by_text("pixel error [px]").first.wait_for(state="hidden")
-        assert not page.get_by_text("pixel error [px]").first.is_visible()
         page.screenshot(path=str(ARTIFACTS / "browser_1280x720.png"))
     finally:
         context.close()
