@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import importlib.metadata
 import os
 import pathlib
 import site
@@ -30,10 +31,15 @@ def panda_description_dir() -> pathlib.Path:
     """The ``robots/panda_description`` folder of example-robot-data (URDF and meshes).
 
     Looks in ``<site-packages>/cmeel.prefix/share/...`` (the PyPI wheel, which has no Python
-    module to import) and in ``<prefix>/share/...`` (conda / robotpkg installs). Raises
-    FileNotFoundError listing every folder searched.
+    module to import: where its metadata is, then the interpreter's site folders) and in
+    ``<prefix>/share/...`` (conda / robotpkg installs). Raises FileNotFoundError listing
+    every folder searched.
     """
-    site_dirs = list(site.getsitepackages())
+    try:
+        site_dirs = [str(importlib.metadata.distribution(ROBOT_PACKAGE).locate_file(""))]
+    except importlib.metadata.PackageNotFoundError:
+        site_dirs = []
+    site_dirs += site.getsitepackages()
     if site.ENABLE_USER_SITE:
         site_dirs.append(site.getusersitepackages())
     roots = [pathlib.Path(sp, "cmeel.prefix") for sp in site_dirs]
