@@ -177,10 +177,11 @@ def flood(app: App, n: int, rnd: random.Random) -> int:
             if k % 50 == 0:
                 time.sleep(0.02)  # (a browser is not faster than its event loop)
         c.release_transform_controls("/gizmo")
-        if app.runner.paused:
-            c.click_button(RESUME_LABEL)
         c.send_gui_value("f_d [N]", 8.0)
-        time.sleep(0.5)
+        time.sleep(0.5)  # (every input taken in)
+        if app.runner.paused:  # the pause toggle was clicked an odd number of times
+            c.click_button(RESUME_LABEL)
+            wait(lambda: not app.runner.paused)
     return sent
 
 
