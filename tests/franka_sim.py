@@ -16,6 +16,7 @@ reflex), its communication-constraint check off (a shared machine loses cycles).
 
 from __future__ import annotations
 
+import fcntl
 import ipaddress
 import os
 import pathlib
@@ -89,6 +90,15 @@ def ensure_venv(directory: pathlib.Path | None = None, timeout: float = 900.0) -
     python = _venv_python(directory)
     if _has_franka_sim(python):
         return python
+    directory.parent.mkdir(parents=True, exist_ok=True)
+    with open(directory.parent / f"{directory.name}.lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)  # (pytest-xdist: one worker makes it, the others wait)
+        return _make_venv(directory, python, timeout)
+
+
+def _make_venv(directory: pathlib.Path, python: pathlib.Path, timeout: float) -> pathlib.Path:
+    if _has_franka_sim(python):  # made by another process meanwhile
+        return python
     # The project's interpreter may itself live in a venv: the new one is made from the
     # base interpreter, so that it does not nest.
     steps = [[str(python), "-m", "pip", "install", "-q", f"franka-sim=={FRANKA_SIM_VERSION}"]]
@@ -110,7 +120,13 @@ def ensure_venv(directory: pathlib.Path | None = None, timeout: float = 900.0) -
 
 def free_loopback_host(first: int = 11, last: int = 60) -> str:
     """A loopback address 127.0.0.N whose FCI port nobody listens on (each test module's
-    server on its own address, so that they never meet another franka-sim)."""
+    server on its own address, so that they never meet another franka-sim). Under
+    pytest-xdist each worker looks in a slice of its own, so that two workers never
+    take the same address between the probe and their server's bind."""
+    workers = int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1"))
+    worker = int(os.environ.get("PYTEST_XDIST_WORKER", "gw0").removeprefix("gw") or 0)
+    width = (last - first + 1) // max(workers, 1)
+    first, last = first + worker * width, first + (worker + 1) * width - 1
     for n in range(first, last + 1):
         host = f"127.0.0.{n}"
         with socket.socket() as probe:
