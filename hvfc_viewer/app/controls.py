@@ -24,7 +24,6 @@ from collections.abc import Callable
 import numpy as np
 import viser
 
-from ..control.law import PAPER_GAINS
 from ..control.laws import available_laws
 from ..errors import ConfigError
 from ..sim.loop import Loop
@@ -213,20 +212,13 @@ class Controls:
 
     async def _on_slider(self, name: str, event=None) -> None:
         slider = self.sliders[name]
-        value = self.gains.value_of(name)  # (inside the slider's range: the input funnel)
+        change = self.gains.change(name)  # (inside the slider's range: the input funnel)
         client = getattr(event, "client", None)
-        if name == "f_d":
-            def apply(loop: Loop) -> None:
-                loop.f_d = value
-        else:
-            if name in ("B_d", "K_d"):
-                change = {name: np.array(PAPER_GAINS[name]) * value}
-            elif name == "k_f":
-                change = {"k_f": value}
-            else:
-                change = {name: np.full(3, value)}
 
-            def apply(loop: Loop) -> None:
+        def apply(loop: Loop) -> None:
+            if "f_d" in change:
+                loop.f_d = change["f_d"]
+            else:
                 loop.gains = loop.gains.replace(**change)
 
         def applied(loop: Loop) -> None:  # the loop's own check: a refusal, the slider back

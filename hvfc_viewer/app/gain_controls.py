@@ -85,11 +85,12 @@ def _decade_marks(lo: float, hi: float) -> tuple[tuple[float, str], ...]:
 
 class GainControls:
     """The gain sliders (`sliders`, by gain name) and the line of their values (`values`).
-    `value_of(name)` is the gain a slider's value sets; `show(gains, f_d)` puts the
-    sliders and the line at the loop's values."""
+    `change(name)` is what a slider's value sets; `show(gains, f_d)` puts the sliders and
+    the line at those values."""
 
     def __init__(self, gui: viser.GuiApi, defaults: Gains, f_d_default: float) -> None:
-        self._exact: dict[str, tuple[float, float]] = {}  # name -> (slider value, gain)
+        # name -> (a slider value `show` put, the exact change it stands for)
+        self._exact: dict[str, tuple[float, dict]] = {}
         self.values = gui.add_markdown(self.values_text(defaults, f_d_default))
         self.sliders: dict[str, viser.GuiSliderHandle] = {}
         for name in LOG_GAINS:
@@ -99,13 +100,13 @@ class GainControls:
                 LABELS[name], lo, hi, LOG_STEP, self.slider_value(name, defaults, f_d_default),
                 marks=_decade_marks(LOG_MIN[name], float(GAIN_MAX[name])),
                 hint=self.hint(name, value, log=True))
-            self._exact[name] = (self.sliders[name].value, value)
         self.sliders["f_d"] = gui.add_slider(LABELS["f_d"], *F_D_RANGE, 0.5, float(f_d_default),
                                              hint=self.hint("f_d", f_d_default))
         for name, top in (("B_d", BD_SCALE_MAX), ("K_d", KD_SCALE_MAX)):
             scale = self._gain(defaults, name)
             self.sliders[name] = gui.add_slider(LABELS[name], 0.1, top, 0.05, scale,
                                                 hint=self.hint(name, scale))
+        self._remember(defaults, f_d_default)
 
     @staticmethod
     def hint(name: str, default: float, log: bool = False) -> str:
@@ -134,15 +135,26 @@ class GainControls:
             parts.append(f"{name} **{readable(value)}**" + (f" {unit}" if unit else ""))
         return "<span style='font-size:12px'>" + " · ".join(parts) + "</span>"
 
-    def value_of(self, name: str) -> float:
-        """The gain (or f_d, or scale) that slider `name`'s value sets."""
+    def change(self, name: str) -> dict:
+        """What slider `name`'s value sets: {"f_d": N}, or a change of the gains
+        (`Gains.replace`). A slider at the value `show` put it at sets the gains shown
+        exactly (a scenario's diagonal, a gain off the slider's grid)."""
         x = float(self.sliders[name].value)
-        if name not in LOG_GAINS:
-            return x
         exact = self._exact.get(name)
-        if exact is not None and exact[0] == x:  # the slider put at a gain: that gain
-            return exact[1]
-        return min(max(nicest(x), LOG_MIN[name]), float(GAIN_MAX[name]))
+        if exact is not None and exact[0] == x:
+            return dict(exact[1])
+        if name == "f_d":
+            return {"f_d": x}
+        if name in ("B_d", "K_d"):
+            return {name: np.array(PAPER_GAINS[name]) * x}
+        value = min(max(nicest(x), LOG_MIN[name]), float(GAIN_MAX[name]))
+        return {"k_f": value} if name == "k_f" else {name: np.full(3, value)}
+
+    def _remember(self, gains: Gains, f_d: float) -> None:
+        """The sliders now show `gains` and `f_d`: at those values they set these."""
+        for name in self.sliders:
+            exact = {"f_d": float(f_d)} if name == "f_d" else {name: getattr(gains, name)}
+            self._exact[name] = (self.slider_value(name, gains, f_d), exact)
 
     def slider_value(self, name: str, gains: Gains, f_d: float) -> float:
         """The slider value that shows `gains`' (or f_d's) quantity `name`: for a log
@@ -159,11 +171,9 @@ class GainControls:
 
     def show(self, gains: Gains, f_d: float) -> None:
         """Put the sliders at `gains` and `f_d` (the gains they set are these exactly)."""
+        self._remember(gains, f_d)
         for name, slider in self.sliders.items():
-            x = self.slider_value(name, gains, f_d)
-            if name in LOG_GAINS:
-                self._exact[name] = (x, self._gain(gains, name))
-            slider.value = x
+            slider.value = self._exact[name][0]
         self.show_values(gains, f_d)
 
     def show_values(self, gains: Gains, f_d: float) -> None:
