@@ -5,8 +5,9 @@ panel: the status, banner, help and controls (`controls`), each browser's first-
 `screenshot`) and the live plots (`plots`).
 
 Every message a browser sends passes the page's input funnel (`inputs`) before viser
-handles it; the gizmo may be dragged at most GIZMO_REACH from the point it pulls. While the run is
-paused or in a safe stop, clicks and drags are refused, saying why (`Controls.blocked`).
+handles it; the gizmo may be dragged at most GIZMO_REACH from the point it pulls. While
+the run is paused or in a safe stop, clicks and drags are refused, saying why
+(`Controls.blocked`).
 
 Threads: the `RealtimeRunner` thread owns the simulation; the page's callbacks (viser's
 event loop) only validate input and queue commands; a publisher thread turns the
