@@ -18,7 +18,9 @@ How (per browser, `Picture`):
 - a click on the picture goes back as the image pixel under the pointer (the `click`
   input, hidden: u, v and a count, so that two clicks on one pixel are two clicks);
 - `enter` and `leave` switch the page between the picture and its 3D scene (which then
-  draws again, from the viewpoint it had).
+  draws again, from the viewpoint it had); the script, sent when the browser connects,
+  waits for viser's canvas (a phone's page can make it later), and a camera view entered
+  before then is entered once it is there.
 Without the script (a page that runs no JavaScript, a headless client) the GUI image is
 an ordinary image in the panel, and the stream sends one image per ACK_TIMEOUT.
 """
@@ -39,11 +41,17 @@ PICTURE_ORDER = 1e6 - 1  # the transport image: the panel's end (before the ligh
 ACK_TIMEOUT = 2.0  # [s] a page that does not answer gets the next image anyway
 DRAIN_PERIOD_MS = 30  # the paused scene's messages are applied this often
 JPEG_QUALITY = 85
+SETUP_PERIOD_MS, SETUP_TRIES = 100, 600  # the script waits up to 60 s for viser's canvas
 
 PAGE_SCRIPT = """(() => {
   const CFG = %(cfg)s;
+  let tries = 0;
+  const setup = () => {
   const m = window.__viserMutable;
-  if (!m || !m.canvas || !m.scene || !m.scene.__r3f) return;
+  if (!m || !m.canvas || !m.scene || !m.scene.__r3f) {  // viser's canvas not made yet
+    if (tries++ < CFG.setupTries) setTimeout(setup, CFG.setupMs);
+    return;
+  }
   const root = m.scene.__r3f.root.getState();
   const old = window.__hvfcPicture;
   if (old && old.timer) clearInterval(old.timer);
@@ -126,6 +134,9 @@ PAGE_SCRIPT = """(() => {
     root.setFrameloop('demand');
     m.requestRender();
   };
+  if (window.__hvfcPictureActive) P.enter();  // asked for before the canvas was there
+  };
+  setup();
 })()"""
 
 
@@ -150,17 +161,20 @@ class Picture:
         self._click.on_update(self._on_click_input)
         cfg = {"label": PICTURE_LABEL, "ack": self._ack._impl.uuid,
                "click": self._click._impl.uuid,
-               "drainMs": DRAIN_PERIOD_MS}
+               "drainMs": DRAIN_PERIOD_MS, "setupMs": SETUP_PERIOD_MS,
+               "setupTries": SETUP_TRIES}
         self._run(PAGE_SCRIPT % {"cfg": json.dumps(cfg)})
 
     def _run(self, source: str) -> None:
         self.client._websock_connection.queue_message(RunJavascriptMessage(source=source))
 
     def enter(self) -> None:
-        self._run("window.__hvfcPicture && window.__hvfcPicture.enter()")
+        self._run("window.__hvfcPictureActive = true; "
+                  "window.__hvfcPicture && window.__hvfcPicture.enter()")
 
     def leave(self) -> None:
-        self._run("window.__hvfcPicture && window.__hvfcPicture.leave()")
+        self._run("window.__hvfcPictureActive = false; "
+                  "window.__hvfcPicture && window.__hvfcPicture.leave()")
 
     def send(self, image: np.ndarray) -> None:
         with self._cond:
