@@ -171,6 +171,13 @@ def test_keys_press_the_buttons_and_arrows_on_a_control_leave_the_camera(served)
     context, page, _ = open_page(app, browser, {"width": 1280, "height": 720})
     try:
         view = view_of(app, page)
+        page.evaluate("""() => { const i = document.createElement('input');
+          i.type = 'text'; i.id = 'hvfc-test-field'; document.body.appendChild(i); }""")
+        page.locator("#hvfc-test-field").focus()  # typing in a text field: no key acts
+        page.keyboard.type("h c")
+        time.sleep(0.5)
+        assert page.locator("#hvfc-test-field").input_value() == "h c"
+        assert page.get_by_role("dialog").count() == 0 and view.mode == "orbit"
         page.mouse.click(5, 5)  # (the canvas's corner: nothing under it takes a click)
         page.keyboard.press("h")
         dialog = page.get_by_role("dialog")
@@ -285,6 +292,10 @@ def test_a_newcomers_first_minute(served):
         page.get_by_role("dialog").wait_for(state="hidden", timeout=ms(10))
         page.get_by_role("button", name=ORBIT_VIEW_LABEL).click()
         wait_until(lambda: view.mode == "orbit", 10, "the 3D view")
+        gains = page.get_by_role("tab", name="Gains")
+        if gains.count():  # the docs' panel picture shows the gains (the panel's tab)
+            gains.first.click()
+            time.sleep(1.0)
         panel = page.locator("[data-dock-region]").first
         if panel.count():
             panel.screenshot(path=figure("panel.png"))
@@ -345,3 +356,43 @@ def test_a_flat_plot_keeps_a_readable_range():
     assert y_range(np.full(50, 3.781), MIN_TOP["pixel"]) == (0.0, pytest.approx(4.1591))
     assert y_range(np.full(50, 0.02), MIN_TOP["pixel"]) == (0.0, 2.0)
     assert y_range(np.array([np.nan, 1.0]), 0.5) == (0.0, pytest.approx(1.1))
+
+
+def test_zooming_onto_the_tip_never_hides_it_behind_the_picture_in_picture(served):
+    """The view turned so that the tip sits where the lower-left panel is: the panel goes
+    to another corner, and the page shows the tip outside it."""
+    import math
+
+    from page_probe import WORLD_TO_SCREEN_JS
+
+    from hvfc_viewer.app.camera_view import ViewerPose
+
+    app, browser = served
+    context, page, _ = open_page(app, browser, {"width": 1280, "height": 720})
+    try:
+        view = view_of(app, page)
+        assert view.pip_corner == "lower-left"
+        tip = app.runner.latest().snapshot.x.copy()
+        camera = view.client.camera
+        position = tip + np.array([0.25, -0.35, 0.25])  # close: zoomed in onto the tip
+        forward = (tip - position) / np.linalg.norm(tip - position)
+        right = np.cross(forward, [0.0, 0.0, 1.0])
+        right /= np.linalg.norm(right)
+        up = np.cross(right, forward)
+        half = np.linalg.norm(tip - position) * math.tan(0.5 * camera.fov)
+        look_at = tip + 0.6 * half * (camera.aspect * right + up)  # the tip lower left
+        with view.client.atomic():
+            ViewerPose(position, look_at, np.array([0.0, 0.0, 1.0]), camera.fov).apply(camera)
+        wait_until(lambda: view.pip_corner != "lower-left", 20, "the panel in another corner")
+
+        def tip_outside():
+            x, y = page.evaluate(WORLD_TO_SCREEN_JS, [float(c) for c in tip])
+            r = picture_rect(page, view)
+            return not (r[0] <= x <= r[2] and r[1] <= y <= r[3]) and (x, y)
+
+        x, y = wait_until(tip_outside, 20, "the page to show the tip outside the panel")
+        left, top, width, height = page.evaluate(CANVAS_RECT_JS)
+        assert x < left + 0.5 * width and y > top + 0.5 * height  # it is lower left
+        page.screenshot(path=figure("page_zoomed.png"))
+    finally:
+        context.close()

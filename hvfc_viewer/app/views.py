@@ -150,16 +150,14 @@ class ClientView:
             self.pip_corner = order[0]
             return pip_in_corner(base, order[0], R, fov, aspect)
         current = self.pip_corner if self.pip_corner in order else order[0]
-        for corner in order:
+        for k, corner in enumerate(order):
             panel = pip_in_corner(base, corner, R, fov, aspect)
-            keep = corner == current
-            clear = PIP_TIP_CLEARANCE * (1.0 if keep else 2.0)
+            earlier = k < order.index(current)  # back to it only once the tip is well clear
+            clear = PIP_TIP_CLEARANCE * (2.0 if earlier else 1.0)
             if not pip_hides(panel, self._tip, c.position, fov, clear):
                 self.pip_corner = corner
                 return panel
-            if keep:
-                break  # (an earlier corner would hide it too: stay)
-        return pip_in_corner(base, current, R, fov, aspect)
+        return pip_in_corner(base, current, R, fov, aspect)  # every corner hides it: stay
 
     def _screen_scale(self) -> float:
         """Screen px per camera px of the camera view's picture, at least: the canvas's
