@@ -4,6 +4,8 @@
     robot.read() --F/T, tau_e--, camera --> sensing (sensor models, vision) --> F_e, tau_e, p
     references (the target p_d, dp_d) + the above --> controller (law, safety, guard) --> tau
     tau --> robot.write(); the tick's row --> the run's log (events, frames: `events.RunLog`)
+    (the MuJoCo plant, ideal sensors, a built-in law: the plant's wrist sensor read in the
+    law's one compiled call, `_tick_simulated`; the same log)
 
 The robot (rig/device.py `Robot`) is the MuJoCo plant (`SimRobot`, the default) or a real
 Franka (`robot="franka://HOST"`); nothing above it knows which. On a real robot the plant
@@ -86,11 +88,10 @@ class Loop:
             self.arm, plant, model, camera, scenario.scene.q0,
             start=lambda q, dq: self._start(q, dq, note=True), stop=self._robot_stopped,
             safe_stop=self._safe_stop)
-        # the simulated plant with ideal sensors: a built-in law's tick in one compiled call
-        self._sensors = plant.wrist_sensor()[0] if self.simulated and sensing.ideal else None
+        arrays, layout = plant.wrist_sensor()
+        self._sensors = arrays if self.simulated and sensing.ideal else None
         self._tau_e = controller.tau_e_input  # (a view: the plant's tau_e written into it)
-        if self.simulated:
-            controller.use_plant_sensors(*plant.wrist_sensor()[1])
+        controller.use_plant_sensors(*layout)
         self.steps = 0
         self.reset(note=False)
         self._note_start()
@@ -162,8 +163,7 @@ class Loop:
         self.note("ellipse", **ellipse_dict(ellipse))
 
     def set_marker_hidden(self, hidden: bool) -> None:
-        """Hide the marker from the camera (an occlusion, as `[[occlusion]]` makes one)
-        until shown again."""
+        """Hide the marker from the camera until shown again (as `[[occlusion]]` does)."""
         if not isinstance(hidden, bool):
             raise ValueError(f"marker hidden: expected true or false, got {hidden!r}")
         self.sensing.marker_hidden = hidden
