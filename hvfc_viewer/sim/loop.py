@@ -331,9 +331,9 @@ class Loop:
     def _tick_simulated(self, plant: Plant, controller: Controller) -> None:
         """`tick` on the simulated plant with ideal sensors and a built-in law: F_e off the
         wrist sensor, the law, safety, guard and the row in one compiled call; tau_e, the
-        camera's frames, the physics step and the contact's truth around it."""
+        camera, the step and the contact's truth around it (q a view: read before the step)."""
         data, sensing, compute = plant.data, self.sensing, self.compute
-        t, q, dq = float(data.time), data.qpos.copy(), data.qvel.copy()
+        t, q, dq = data.time, data.qpos, data.qvel.copy()
         began, began_cpu = time.perf_counter(), compute.cpu_start()
         terms = self.robot.terms(q, dq)
         plant.external_torque(out=self._tau_e)
