@@ -145,7 +145,9 @@ def test_the_page_is_usable_at_any_size(served, size):
             state = wait_until(lambda: (s := page.evaluate("() => window.__hvfcPage"))
                                and s["folded"] and s, 30, "the phone's drawer folded")
             assert state["cameraView"], state
-            page.wait_for_function("() => window.__hvfcProbe.changes > 2", timeout=ms(30))
+            # (the tip at rest: the same picture again is not sent again, so it may not
+            # change; it is shown, over the paused 3D canvas)
+            wait_until(lambda: page.evaluate(PICTURE_JS)["shown"], 30, "the phone's picture")
         status = visible_first(page.get_by_text(STATUS_TEXT))
         assert status is not None and in_viewport(status.bounding_box(), w, h), "status"
         help_button = visible_first(page.get_by_role("button", name=HELP_LABEL))
