@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import importlib.metadata
 import pathlib
 import site
 import sys
@@ -49,7 +50,34 @@ def test_description_dir_has_all_files() -> None:
         assert (visual / f"{stem}.dae").is_file()
 
 
+class _Located:
+    """A distribution's metadata found in `folder` (importlib.metadata's locate_file)."""
+
+    def __init__(self, folder: pathlib.Path) -> None:
+        self.folder = folder
+
+    def locate_file(self, name: str) -> pathlib.Path:
+        return self.folder / name
+
+
+def _no_distribution(name: str):
+    raise importlib.metadata.PackageNotFoundError(name)
+
+
+def test_description_dir_is_found_where_its_metadata_is(monkeypatch, tmp_path) -> None:
+    """example-robot-data in a folder that is no site folder (PYTHONPATH, --target)."""
+    found = tmp_path / "elsewhere" / "cmeel.prefix" / "share" / "example-robot-data" / \
+        "robots" / "panda_description"
+    (found / "urdf").mkdir(parents=True)
+    (found / "urdf" / "panda.urdf").write_text("<robot name='panda'/>")
+    monkeypatch.setattr(importlib.metadata, "distribution",
+                        lambda name: _Located(tmp_path / "elsewhere"))
+    monkeypatch.setattr(site, "getsitepackages", lambda: [str(tmp_path / "sp")])
+    assert panda_description_dir() == found
+
+
 def test_description_dir_not_found_names_search(monkeypatch, tmp_path: pathlib.Path) -> None:
+    monkeypatch.setattr(importlib.metadata, "distribution", _no_distribution)
     monkeypatch.setattr(site, "getsitepackages", lambda: [str(tmp_path / "sp")])
     monkeypatch.setattr(site, "ENABLE_USER_SITE", False)
     monkeypatch.setattr(sys, "prefix", str(tmp_path / "prefix"))
