@@ -17,9 +17,11 @@ made again along the next ray (the target is then counted once, by the click tak
 Targets are a random walk, 2-6 px a step (STEP_PX), over pixels the target admission (the page's
 own check, rig/reach.py) accepts; a click the page refuses anyway is counted apart.
 
-Read from the page's status line, as a user reads it: the pixel error |p_true - p_d|, p_d
-itself and the real-time factor (over the last second). Only readings whose p_d is the
-clicked target count for it. A target is reached when such a reading is below `tolerance`
+Read from the page as a user reads it: the pixel error |p_true - p_d| and the real-time
+factor (over the last second) from the status line, p_d from the target's ball on the
+surface (its pixel). Only readings whose p_d is the clicked target count for it, from
+STATUS_LAG_S of simulated time after the ball moved there (a status line is refreshed less
+often than the scene). A target is reached when such a reading is below `tolerance`
 before the next click, and held when the last one before the next click still is. The
 server's resident memory is read from /proc: at the first click (the server up, the
 client connected, the first frame streamed) and at the end.
@@ -69,14 +71,15 @@ SAMPLE_S = 0.1  # [s] how often the status line is read
 UNLOGGED = ("GuiUpdateMessage", "SceneNodeUpdateMessage", "SetPositionMessage",
             "SetOrientationMessage", "SetSceneNodeVisibilityMessage",
             "SetBackgroundImageMessage", "LocalStorageGetItemRequestMessage")
-PIXEL_ERROR = re.compile(r"\*\*pixel error\*\*\s+([0-9.]+) px \(p_d ([-0-9.]+), ([-0-9.]+)\)")
-SAME_TARGET_PX = 0.2  # [px] a reading's p_d is the clicked target (it is shown to 0.1 px)
+PIXEL_ERROR = re.compile(r"pixel error \*\*([0-9.]+) px\*\*")
+SAME_TARGET_PX = 0.2  # [px] the target ball's pixel is the clicked target
+STATUS_LAG_S = 0.5  # [s] of simulated time: a status this soon after p_d moved may be older
 MISSES_KEPT = 10
 OCCLUDED = "lands on the robot"  # the page's word for a click on the arm
 OCCLUDED_TRIES = 4  # rays tried for one target (as a user orbits and clicks again)
 OCCLUDED_WAIT_S = 0.3  # [s] for the page to refuse a click
-RTF = re.compile(r"\*\*real-time factor\*\*\s+([0-9.]+)")
-SIM_TIME = re.compile(r"\*\*t\*\*\s+([0-9.]+) s")
+RTF = re.compile(r"RTF \*\*([0-9.]+)\*\*")
+SIM_TIME = re.compile(r"· t ([0-9.]+) s")
 SETTLE_S = 2.0  # [s] of simulated time before the first click (the loop's first second)
 
 
@@ -158,9 +161,11 @@ class Targets:
         return clear + hidden
 
 
-def status(client: ViserTestClient) -> tuple[float, float, float, np.ndarray] | None:
-    """(pixel error [px], real-time factor, t [s], p_d [px]) from the status line, or
-    None."""
+def status(client: ViserTestClient, camera: PinholeCamera
+           ) -> tuple[float, float, float, np.ndarray] | None:
+    """(pixel error [px], real-time factor, t [s], p_d [px]) as a user reads them: the
+    first three from the status line, p_d from the target's ball (it sits where p_d's ray
+    meets the surface, so the camera's pixel of it is p_d), or None."""
     m = client.find_gui(lambda g: "pixel error" in g["props"]["_markdown"])
     if m is None:
         return None
@@ -168,7 +173,11 @@ def status(client: ViserTestClient) -> tuple[float, float, float, np.ndarray] | 
     e, r, t = PIXEL_ERROR.search(text), RTF.search(text), SIM_TIME.search(text)
     if e is None or r is None or t is None:
         return None
-    p_d = np.array([float(e.group(2)), float(e.group(3))])
+    try:
+        ball = client.scene_node("/target")
+    except KeyError:
+        return None
+    p_d = camera.pixel(np.asarray(ball["position"], float))
     return float(e.group(1)), float(r.group(1)), float(t.group(1)), p_d
 
 
@@ -188,7 +197,7 @@ def soak(minutes: float, port: int, period: float, scenario_name: str, seed: int
         wait_for_port(port, server)
         with ViserTestClient(port, timeout=60.0, unlogged=UNLOGGED) as client:
             t_wait = time.monotonic()
-            while (s := status(client)) is None or s[2] < SETTLE_S:
+            while (s := status(client, targets.camera)) is None or s[2] < SETTLE_S:
                 if time.monotonic() - t_wait > 60.0:
                     raise TimeoutError(f"the page's status line did not reach t = "
                                        f"{SETTLE_S} s within 60 s")
@@ -219,13 +228,16 @@ def soak(minutes: float, port: int, period: float, scenario_name: str, seed: int
                 if rss_start is None:
                     rss_start = rss_mb(server.pid)
                 errors = []  # the readings for this target
+                t_moved = None  # [s] the status's time when the ball first was at p
                 while time.monotonic() - t_click < period:
                     time.sleep(SAMPLE_S)
-                    s = status(client)
+                    s = status(client, targets.camera)
                     if s is not None:
                         rtfs.append(s[1])
                         if np.linalg.norm(s[3] - p) < SAME_TARGET_PX:
-                            errors.append(s[0])
+                            t_moved = s[2] if t_moved is None else t_moved
+                            if s[2] >= t_moved + STATUS_LAG_S:
+                                errors.append(s[0])
                 told = client.messages("NotificationShowMessage", since=mark)
                 if told or hidden:
                     n_refused += 1
