@@ -20,10 +20,21 @@ from viser_client import ViserTestClient, free_port, matching
 from hvfc_viewer.app.camera_picture import ACK_LABEL, CLICK_LABEL, PICTURE_LABEL
 from hvfc_viewer.app.camera_view import Letterbox
 from hvfc_viewer.app.page import IMAGE_NODE, App
-from hvfc_viewer.app.picture_overlays import ZETA_RGB
+from hvfc_viewer.app.picture_overlays import CROSS_RGB, RING_RGB, TIP_RGB, TRAIL_RGB, ZETA_RGB
+from hvfc_viewer.app.scene_nodes import FORCE_RGB, PUSH_RGB
 from hvfc_viewer.app.software_gl import HEAD_JS, HEAD_MARK, client_root, viser_server
 from hvfc_viewer.app.views import CAMERA_VIEW_LABEL, ORBIT_VIEW_LABEL, PIP_SIZES
 from hvfc_viewer.rig.robot import JOINT_SPEED_LIMITS
+
+MARK_COLOURS = {"zeta": ZETA_RGB, "tip": TIP_RGB, "ring": RING_RGB, "cross": CROSS_RGB,
+                "trail": TRAIL_RGB, "force": FORCE_RGB, "push": PUSH_RGB}
+
+
+def nearest_mark(rgb) -> str:
+    """The mark whose colour is nearest `rgb` (an RGB pixel)."""
+    rgb = np.asarray(rgb, float)
+    return min(MARK_COLOURS, key=lambda k: np.linalg.norm(rgb - MARK_COLOURS[k]))
+
 
 # a browser that leaves while its stream sends: viser drops the message and warns
 pytestmark = pytest.mark.filterwarnings("ignore:Queued a .* on a closed connection:UserWarning")
@@ -308,11 +319,13 @@ def test_camera_view_and_3d_view_switch_per_client(app):
         assert (box.padded_W, box.padded_H) == (768, 480)
         assert got["fov"] == pytest.approx(math.radians(45.0))  # pads sideways: camera's fovy
         # the picture: the camera image (the page letterboxes it), with the 3D scene's
-        # overlays drawn in: zeta, seen end-on, a blue dot on the tip's pixel
+        # overlays drawn in: zeta, seen end-on, a blue dot on the tip's pixel. The dot is
+        # 3 screen px in radius (1.8 image px here) and JPEG's halved chroma pales it: the
+        # tip's pixel is nearer zeta's colour than any other mark's
         picture = pictures(a, marks[0])[-1]
         assert picture.shape == (480, 640, 3)
         u, v = np.round(cam.pixel(app.runner.latest().snapshot.x)).astype(int)
-        assert np.abs(picture[v, u].astype(float) - ZETA_RGB).max() < 50, picture[v, u]
+        assert nearest_mark(picture[v, u]) == "zeta", picture[v, u]
         wait_until(lambda: app.runner.latest().depth is not None, 5.0,
                    "a frame with its depth (the overlays' occlusion)")
         assert view_b.mode == "orbit"
