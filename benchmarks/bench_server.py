@@ -89,11 +89,13 @@ def click_latency(app: App, client: ViserTestClient, client_id: int,
 
 
 def measure(n_clients: int, seconds: float, view: str | None = None, nice: int = 0,
-            query: str = "", threads: bool = False, law: str | None = None) -> None:
+            query: str = "", threads: bool = False, law: str | None = None,
+            occlusion: bool = False) -> None:
     """One run: `n_clients` headless clients, plus a chromium page in `view` ("orbit" or
     "camera") if given, its threads at niceness `nice`, loaded with the URL `query`; with
     `threads`, the CPU each of the server's threads used too; `law`: the default scenario
-    run with this law instead of its own."""
+    run with this law instead of its own; `occlusion`: the marker hidden throughout, as the
+    page's occlusion checkbox hides it (every frame then a full-frame search)."""
     scenario = None
     if law is not None:
         import dataclasses
@@ -102,6 +104,8 @@ def measure(n_clients: int, seconds: float, view: str | None = None, nice: int =
 
         scenario = dataclasses.replace(load_scenario("default"), law=law)
     app = App(scenario, port=free_port()).start()
+    if occlusion:
+        app.runner.submit(lambda loop: loop.set_marker_hidden(True))
     pw = chromium = page = None
     if view is not None:  # a real page too: Debian's chromium, headless, software WebGL
         from playwright.sync_api import sync_playwright
@@ -142,11 +146,11 @@ def measure(n_clients: int, seconds: float, view: str | None = None, nice: int =
                       if m["name"] == IMAGE_NODE and "_data" in m["updates"])
                   for c, mk in zip(clients, marks, strict=True)]
         rt = f", {views.PING_ROUND_TRIPS} round trip(s) per image"
-        who = " + ".join(([f"{n_clients} client(s)"] if n_clients else [])
-                         + ([f"chromium {VIEWPORT[0]}x{VIEWPORT[1]} ({view} view"
-                             f"{f', nice {nice}' if nice else ''}{f', {query}' if query else ''}"
-                             f"{rt if view == 'orbit' else ''})"]
-                            if view else []))
+        who = ("marker hidden, " if occlusion else "") + " + ".join(
+            ([f"{n_clients} client(s)"] if n_clients else [])
+            + ([f"chromium {VIEWPORT[0]}x{VIEWPORT[1]} ({view} view"
+                f"{f', nice {nice}' if nice else ''}{f', {query}' if query else ''}"
+                f"{rt if view == 'orbit' else ''})"] if view else []))
         line = (f"{who}: real-time factor {(s1 - s0) / (w1 - w0):.3f}, "
                 f"tick lateness p50 {np.percentile(lag, 50):.2f} ms, "
                 f"p99 {np.percentile(lag, 99):.2f} ms, max {lag.max():.2f} ms")
@@ -234,6 +238,8 @@ def main() -> None:
     ap.add_argument("--law", default=None,
                     help="the law the page runs (default: the scenario's), e.g. a user's "
                          "examples/laws/pvfc.py:PVFC")
+    ap.add_argument("--occlusion", action="store_true",
+                    help="the marker hidden throughout (the page's occlusion checkbox)")
     args = ap.parse_args()
     if args.round_trips < 1:
         ap.error(f"--round-trips must be at least 1, not {args.round_trips}")
@@ -241,11 +247,12 @@ def main() -> None:
     views.PING_ROUND_TRIPS = args.round_trips
     renders()
     for n in args.clients:
-        measure(n, args.seconds, threads=args.threads, law=args.law)
+        measure(n, args.seconds, threads=args.threads, law=args.law, occlusion=args.occlusion)
     if args.browser:
         for view in args.views:
             measure(args.browser_clients, args.seconds, view=view, nice=args.nice,
-                    query=args.query, threads=args.threads, law=args.law)
+                    query=args.query, threads=args.threads, law=args.law,
+                    occlusion=args.occlusion)
 
 
 if __name__ == "__main__":
