@@ -128,6 +128,37 @@ def overlap(a, b) -> float:
     return max(0.0, min(a[2], b[2]) - max(a[0], b[0])) * max(0.0, min(a[3], b[3]) - max(a[1], b[1]))
 
 
+SCROLL_PANEL_JS = """() => {
+  const areas = [...document.querySelectorAll('.mantine-ScrollArea-viewport')]
+    .filter((e) => e.scrollHeight > e.clientHeight + 1);
+  for (const e of areas) e.scrollTop = e.scrollHeight;
+  return areas.map((e) => e.scrollTop);
+}"""
+
+
+def test_the_status_stays_in_view_when_the_panel_scrolls(served):
+    """At 1280x720 the Plots tab is taller than the window: the panel scrolled to its end,
+    the status is still inside the viewport, at the panel's top."""
+    app, browser = served
+    w, h = 1280, 720
+    context, page, _ = open_page(app, browser, {"width": w, "height": h})
+    try:
+        status = wait_until(lambda: visible_first(page.get_by_text(STATUS_TEXT)), 30,
+                            "the status")
+        top_before = status.bounding_box()["y"]
+        page.get_by_role("tab", name="Plots").click()
+        wait_until(lambda: page.evaluate("() => window.__hvfcPage.pinned"), 30,
+                   "the status pinned")
+        scrolled = wait_until(lambda: (s := page.evaluate(SCROLL_PANEL_JS)) and max(s) > 100
+                              and s, 30, "the panel scrolled")
+        time.sleep(0.5)
+        box = visible_first(page.get_by_text(STATUS_TEXT)).bounding_box()
+        assert in_viewport(box, w, h), (box, scrolled)
+        assert abs(box["y"] - top_before) < 20, (box, top_before, scrolled)
+    finally:
+        context.close()
+
+
 @pytest.mark.parametrize("size", SIZES, ids=[f"{w}x{h}" for w, h in SIZES])
 def test_the_page_is_usable_at_any_size(served, size):
     """The status and the help button inside the viewport; no button's or label's text

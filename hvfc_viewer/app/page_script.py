@@ -18,9 +18,13 @@ viser's docked column, which folds to a strip by its own button. Buttons wrap th
 rather than cut it. viser's "Software WebGL rendering detected" notice never closes by
 itself and repeats the page's own one-line note: the page closes it.
 
-On a phone the folded drawer hides the status: a bar at the screen's top copies it, with a
-help button. What the script did is left in `window.__hvfcPage` ({keys, folded, cameraView,
-noticeClosed}) for the tests (tests/test_page_layout.py).
+The status stays pinned at the panel's top while the panel scrolls (a tall tab, the
+plots): its block is `position: sticky`, and the panel's inner wrappers that clip without
+scrolling clip as `overflow: clip`, which, unlike `hidden`, leaves the panel's own scroll
+area the one sticky follows. On a phone the folded drawer hides the status: a bar at the
+screen's top copies it, with a help button. What the script did is left in
+`window.__hvfcPage` ({keys, folded, cameraView, noticeClosed, pinned}) for the tests
+(tests/test_page_layout.py).
 """
 
 from __future__ import annotations
@@ -54,7 +58,7 @@ _CONFIG = {"keys": {k: list(v) for k, v in PAGE_KEYS.items()}, "help": HELP_LABE
 PAGE_JS = """(() => {
   const CFG = %(cfg)s;
   const S = window.__hvfcPage = {keys: 0, lastKey: null, folded: false, cameraView: false,
-                                 noticeClosed: false};
+                                 noticeClosed: false, pinned: false};
   const typing = (el) => !!el && (el.isContentEditable || el.tagName === 'TEXTAREA'
     || (el.tagName === 'INPUT' && !['checkbox', 'radio', 'button', 'range']
         .includes((el.type || '').toLowerCase()))
@@ -157,6 +161,23 @@ PAGE_JS = """(() => {
     if (status) el.firstChild.innerHTML = status.innerHTML;
   };
   setInterval(bar, 500);
+  // The status pinned at the top of the panel's scroll area (the module docstring)
+  const pin = () => {
+    if (phone()) return;
+    const status = [...document.querySelectorAll('p')].find((d) =>
+      (d.textContent || '').trim().startsWith(CFG.status));
+    const block = status && status.parentElement;
+    if (!block || block.__hvfcPinned) return;
+    Object.assign(block.style, {position: 'sticky', top: '0', zIndex: '3',
+      background: 'var(--mantine-color-body, #fff)'});
+    for (let e = block.parentElement; e; e = e.parentElement) {
+      if (e.classList.contains('mantine-ScrollArea-viewport')) break;
+      if (getComputedStyle(e).overflowY === 'hidden') e.style.overflow = 'clip';
+    }
+    block.__hvfcPinned = true;
+    S.pinned = true;
+  };
+  setInterval(pin, 500);
 })();"""
 
 
