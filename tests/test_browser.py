@@ -11,13 +11,14 @@ Outside CI the module skips when there is no chromium; with CI=true it must run.
 """
 
 import math
-import os
 import pathlib
 import time
 
+import browser_tests
 import numpy as np
 import page_probe
 import pytest
+from browser_tests import ms
 from conftest import scaled, wait_until
 from page_probe import (
     CAMERA_POSE_JS,
@@ -53,22 +54,12 @@ from hvfc_viewer.app.software_gl import (
     SOFTWARE_FPS,
 )
 
-IN_CI = os.environ.get("CI", "").lower() == "true"
 ARTIFACTS = pathlib.Path(__file__).resolve().parent.parent / "artifacts"
 VIEWPORT = {"width": 1280, "height": 800}
 SHOWN_IMAGES = 10  # new camera images the page shows in each view: the stream is live
 
-pytestmark = [pytest.mark.slow, pytest.mark.filterwarnings(
-    "ignore:Queued a .* on a closed connection:UserWarning")]
-
-if page_probe.CHROMIUM is None and not IN_CI:
-    pytest.skip("no chromium on this machine (Debian package `chromium`); CI installs it",
-                allow_module_level=True)
-
-
-def ms(seconds: float) -> float:
-    """A playwright timeout [ms] of `seconds` on a quiet machine."""
-    return 1000.0 * scaled(seconds)
+pytestmark = browser_tests.MARKS
+browser_tests.skip_without_chromium()
 
 
 def new_context(browser, viewport=VIEWPORT):

@@ -14,9 +14,11 @@ import os
 import pathlib
 import time
 
+import browser_tests
 import numpy as np
 import page_probe
 import pytest
+from browser_tests import ms
 from conftest import scaled, wait_until
 from page_probe import (
     CAMERA_POSE_JS,
@@ -32,7 +34,6 @@ from hvfc_viewer.app.labels import CAMERA_VIEW_LABEL, HELP_LABEL, ORBIT_VIEW_LAB
 from hvfc_viewer.app.page import IMAGE_NODE, App
 from hvfc_viewer.app.page_script import STATUS_TEXT
 
-IN_CI = os.environ.get("CI", "").lower() == "true"
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 PAGE_FIGURES_ENV = "HVFC_PAGE_FIGURES"
 SIZES = [(1280, 720), (800, 1000), (390, 844)]
@@ -40,12 +41,8 @@ NEWCOMER_VIEWPORT = {"width": 1280, "height": 800}
 HELP_TITLE = "What am I looking at?"  # the help modal's title (help.py)
 
 
-pytestmark = [pytest.mark.slow, pytest.mark.filterwarnings(
-    "ignore:Queued a .* on a closed connection:UserWarning")]
-
-if page_probe.CHROMIUM is None and not IN_CI:
-    pytest.skip("no chromium on this machine (Debian package `chromium`); CI installs it",
-                allow_module_level=True)
+pytestmark = browser_tests.MARKS
+browser_tests.skip_without_chromium()
 
 
 def figure(name: str) -> str:
@@ -53,10 +50,6 @@ def figure(name: str) -> str:
     folder = pathlib.Path(os.environ.get(PAGE_FIGURES_ENV) or ROOT / "artifacts")
     folder.mkdir(parents=True, exist_ok=True)
     return str(folder / name)
-
-
-def ms(seconds: float) -> float:
-    return 1000.0 * scaled(seconds)
 
 
 @pytest.fixture(scope="module")
@@ -105,6 +98,12 @@ def visible_first(locator):
         if locator.nth(k).is_visible():
             return locator.nth(k)
     return None
+
+
+def box_of(locator) -> dict | None:
+    """The bounding box of `locator`'s first visible match (None: none, or it went)."""
+    match = visible_first(locator)
+    return match.bounding_box() if match is not None else None
 
 
 def picture_rect(page, view) -> list[float]:
@@ -179,10 +178,12 @@ def test_the_page_is_usable_at_any_size(served, size):
             # (the tip at rest: the same picture again is not sent again, so it may not
             # change; it is shown, over the paused 3D canvas)
             wait_until(lambda: page.evaluate(PICTURE_JS)["shown"], 30, "the phone's picture")
-        status = visible_first(page.get_by_text(STATUS_TEXT))
-        assert status is not None and in_viewport(status.bounding_box(), w, h), "status"
-        help_button = visible_first(page.get_by_role("button", name=HELP_LABEL))
-        assert help_button is not None and in_viewport(help_button.bounding_box(), w, h)
+        # (the phone's bar copies the status twice a second: a match may be replaced
+        # between finding it and reading its box, so each is read again until both hold)
+        wait_until(lambda: in_viewport(box_of(page.get_by_text(STATUS_TEXT)), w, h), 10,
+                   "the status in view")
+        wait_until(lambda: in_viewport(box_of(page.get_by_role("button", name=HELP_LABEL)),
+                                       w, h), 10, "the help button in view")
         time.sleep(1.0)
         assert page.evaluate(CLIPPED_JS) == []
         left, top, cw, ch = page.evaluate(CANVAS_RECT_JS)

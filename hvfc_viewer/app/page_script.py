@@ -158,7 +158,9 @@ PAGE_JS = """(() => {
       el.append(text, help);
       document.body.appendChild(el);
     }
-    if (status) el.firstChild.innerHTML = status.innerHTML;
+    if (status && el.firstChild.innerHTML !== status.innerHTML) {
+      el.firstChild.innerHTML = status.innerHTML;
+    }
   };
   setInterval(bar, 500);
   // The status pinned at the top of the panel's scroll area (the module docstring)
