@@ -2,9 +2,10 @@
 own, a scripted client clicking a new admitted target every 3 s. Every target is reached
 within 3 px before the next click (and still there at the click), none is refused, and
 the server's memory stays flat. On a busy machine the loop runs slower than real time:
-the period and the minutes are the quiet machine's times the machine's slowness
-(conftest), so that each target still has its 3 s of simulated time, and there are as
-many."""
+the period and the minutes are the quiet machine's times the machine's slowness measured
+as the soak starts (conftest; not the session's largest, which a moment of the suite's
+own load sets), so that each target still has its 3 s of simulated time, and there are
+as many."""
 
 import json
 import pathlib
@@ -12,7 +13,7 @@ import subprocess
 import sys
 
 import pytest
-from conftest import slowness
+from conftest import measure_slowness
 
 SOAK = pathlib.Path(__file__).resolve().parent.parent / "benchmarks" / "soak.py"
 MINUTES = 2.0
@@ -21,7 +22,7 @@ PERIOD_S = 3.0  # [s] between clicks, on a quiet machine
 
 @pytest.mark.slow
 def test_two_minute_soak_reaches_every_target_with_flat_memory():
-    factor = slowness()
+    factor = measure_slowness()
     out = subprocess.run([sys.executable, str(SOAK), "--minutes", f"{MINUTES * factor:.3f}",
                           "--period", f"{PERIOD_S * factor:.3f}"],
                          capture_output=True, text=True, timeout=(60 * MINUTES + 240) * factor)
