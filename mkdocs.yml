@@ -44,6 +44,7 @@ nav:
   - What it shows:
       - The paper's experiments: experiments.md
       - The experiments' report: figures/report/report.md
+      - The Case 1 map: figures/report/case1_map/map.md
       - The extended law: extended.md
       - Stability: stability.md
       - Safety: safety.md
