@@ -61,6 +61,14 @@ class RecordingRobot:
         self.references.append(self.inner.reference.copy())
 
 
+def assert_robot_clock(t: np.ndarray, missed: int) -> None:
+    """The logged times [s] step by whole ticks of the robot's 1 ms clock, at least one;
+    the ticks skipped are no more than the robot's missed deadlines."""
+    ticks = np.round(np.diff(t) / 1e-3)
+    assert np.allclose(np.diff(t), ticks * 1e-3, atol=1e-6) and ticks.min() == 1
+    assert int(np.sum(ticks - 1)) <= missed
+
+
 def nullspace_error(q: np.ndarray, q_d: np.ndarray) -> float:
     """[rad] |N (q - q_d)|: the posture's part the tip's task leaves free, N = I - J^+ J
     of the tool tip's translation."""
@@ -101,9 +109,7 @@ def test_free_space_on_franka_sim_servoes_the_tip_within_the_limits(franka_run):
     # the robot's clock: franka-sim's ticks, each one the loop's or counted as missed (it
     # slows its clock to its client, not always enough on a busy machine)
     assert record.ticks == metrics["steps"] == round(DURATION * 1000)
-    ticks = np.round(np.diff(a["t"]) / 1e-3)
-    assert np.allclose(np.diff(a["t"]), ticks * 1e-3, atol=1e-6) and ticks.min() == 1
-    assert int(np.sum(ticks - 1)) <= metrics["missed_deadlines"]
+    assert_robot_clock(a["t"], metrics["missed_deadlines"])
     # the task: the tip at its pixel, the posture held, no reflex or abort
     assert metrics["pixel_error_final_px"] < PIXEL_TOLERANCE
     nullspace = nullspace_error(a["q"][-1], q_d)
@@ -175,7 +181,7 @@ def test_a_killed_server_ends_the_run_in_a_safe_stop_with_its_record(sim_python,
     # every tick up to the loss (a state the server sent before it died may come after)
     assert record.ticks == metrics["steps"]
     assert KILL_AFTER <= record.ticks <= KILL_AFTER + 2
-    assert np.allclose(np.diff(record.log["t"]), 1e-3, atol=1e-6)
+    assert_robot_clock(record.log["t"], metrics["missed_deadlines"])
     assert np.all(np.isfinite(record.log["tau"])) and np.all(np.isfinite(record.log["q"]))
     stops = [e for e in record.events if e["kind"] == "safe_stop"]
     assert len(stops) == 1 and message in stops[0]["reason"]

@@ -305,7 +305,9 @@ def fuzz_one(app, view, label, updates):
                       "updates": updates})
     loop_caught_up(app)
     if isinstance(decoded, Refused):
-        assert app.inputs.refused == n + 1 and app.refused[-1].startswith(f"{label}: "), \
+        # (the refusal names the control, and a vector control's element: "label[k]: ")
+        assert app.inputs.refused == n + 1 and app.refused[-1].startswith(
+            (f"{label}: ", f"{label}[")), \
             (label, updates, app.refused[-1])
     else:
         assert set(updates) == {"value"}
