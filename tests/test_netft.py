@@ -19,18 +19,21 @@ def test_the_url_gives_host_and_port():
 
 
 def test_the_streamed_wrench_in_newtons_and_the_sequence():
-    with NetFTResponder() as responder, NetFTSensor(responder.url, counts_per_force=1e6,
-                                                    counts_per_torque=1e4) as sensor:
-        assert isinstance(sensor, ForceTorqueSensor)
-        wrench = sensor.read()
-        assert np.allclose(wrench, [1.0, -2.0, 3.5, 1.0, -2.0, 3.0])
-        first = sensor.sequence
-        wait_until(lambda: responder.sent >= first + 20, what="20 more records")
-        sensor.read()
-        assert sensor.sequence >= first + 20 and sensor.ft_sequence == 3 * sensor.sequence
-        assert sensor.dropped == 0
-        assert responder.requests[0] == (0x1234, 0x0002, 0)  # start streaming, no end
-    assert responder.requests[-1] == (0x1234, 0x0000, 0)  # close() stops the stream
+    with NetFTResponder() as responder:
+        with NetFTSensor(responder.url, counts_per_force=1e6,
+                         counts_per_torque=1e4) as sensor:
+            assert isinstance(sensor, ForceTorqueSensor)
+            wrench = sensor.read()
+            assert np.allclose(wrench, [1.0, -2.0, 3.5, 1.0, -2.0, 3.0])
+            first = sensor.sequence
+            wait_until(lambda: responder.sent >= first + 20, what="20 more records")
+            sensor.read()
+            assert sensor.sequence >= first + 20 and sensor.ft_sequence == 3 * sensor.sequence
+            assert sensor.dropped == 0
+            assert responder.requests[0] == (0x1234, 0x0002, 0)  # start streaming, no end
+        # close() stops the stream (a datagram: the responder's thread takes it in soon)
+        wait_until(lambda: responder.requests[-1] == (0x1234, 0x0000, 0),
+                   what="the request that stops the stream")
 
 
 def test_missing_records_are_counted_and_a_bad_status_raised():
