@@ -124,10 +124,17 @@ class CameraDevice(Protocol):
 
 def limit_torque(tau: np.ndarray, last: np.ndarray, dt: float,
                  limits: np.ndarray = TORQUE_LIMITS,
-                 rate: float = TORQUE_RATE_LIMIT) -> np.ndarray:
+                 rate: float = TORQUE_RATE_LIMIT,
+                 also: np.ndarray | None = None) -> np.ndarray:
     """`tau` clipped to +-`limits` and then moved at most (`rate` - 1e-3) * `dt` from `last`
     (libfranka's limitRate margin, so that a limited command never meets the robot's own
-    check exactly). `last` must itself be within the limits; the result then is too."""
+    check exactly), and from `also` too where the two are within two such steps (a robot
+    whose check may difference against either). `last` (and `also`) must be within the
+    limits; the result then is too."""
     step = (rate - 1e-3) * dt
-    clipped = np.clip(tau, -limits, limits)
-    return last + np.clip(clipped - last, -step, step)
+    lo, hi = last - step, last + step
+    if also is not None:
+        both_lo, both_hi = np.maximum(lo, also - step), np.minimum(hi, also + step)
+        meet = both_lo <= both_hi
+        lo, hi = np.where(meet, both_lo, lo), np.where(meet, both_hi, hi)
+    return np.clip(np.clip(tau, -limits, limits), lo, hi)

@@ -6,7 +6,7 @@ its own model (so `write` sends the law's torque minus `gravity(q)`), and it che
 command as its reflexes do (torque 87/12 N m, torque rate 1000 N m/s, joint limits...): a
 command beyond them aborts the motion with the reflex's name, which `error` then holds
 until `recover()`. Every command is therefore clipped and rate-limited here first
-(`FrankaRobot._rate_limited`, libfranka's limitRate margin).
+(`limit_torque`).
 
 Signs: libfranka's estimates are what the robot exerts: `O_F_ext_hat_K` is the force the
 robot applies to the environment (pulling the hand along +z reads -z: libfranka issue #26)
@@ -29,7 +29,7 @@ from collections.abc import Callable
 
 import numpy as np
 
-from hvfc_viewer.rig.device import DeviceError, DeviceLostError, RobotState
+from hvfc_viewer.rig.device import DeviceError, DeviceLostError, RobotState, limit_torque
 from hvfc_viewer.rig.robot import NQ, TORQUE_LIMITS, TORQUE_RATE_LIMIT
 
 FCI_PORT = 1337  # libfranka's command port (the client cannot choose another)
@@ -172,22 +172,12 @@ class FrankaRobot:
                               "of this tick first")
         return self._q
 
-    def _rate_limited(self, tau: np.ndarray) -> np.ndarray:
-        """`tau` within the torque limits and one tick's rate of both the robot's own last
-        desired torque and the last one sent: the robot's check differences against the
-        command it last applied, which is the last sent unless that one came too late (a
-        busy machine), then the reference. Where the two are further apart than two ticks'
-        rate (never seen), the reference alone."""
-        reference, sent = self.reference, self.sent
-        step = (self.torque_rate - 1e-3) * self.dt  # (libfranka's limitRate margin)
-        lo = np.maximum(reference, sent) - step
-        hi = np.minimum(reference, sent) + step
-        apart = lo > hi
-        lo[apart], hi[apart] = reference[apart] - step, reference[apart] + step
-        return np.clip(np.clip(tau, -self.torque_limits, self.torque_limits), lo, hi)
-
     def _send(self, tau_without_gravity: np.ndarray) -> None:
-        tau = self._rate_limited(tau_without_gravity)
+        # within one tick's rate of the robot's own last desired torque and of the last
+        # one sent: the robot's check differences against the command it applied, the last
+        # sent unless that one came too late (a busy machine)
+        tau = limit_torque(tau_without_gravity, self.reference, self.dt, self.torque_limits,
+                           self.torque_rate, also=self.sent)
         try:
             self._control.writeOnce(self._pf.Torques(tau.tolist()))
         except RuntimeError as exc:
