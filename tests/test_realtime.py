@@ -245,8 +245,10 @@ def test_a_loop_behind_real_time_renders_fewer_display_frames(loop, clock):
     wanted display frame waits. At half real time the lag climbs to MAX_LAG (100 ms), is
     dropped, and climbs again: frames only in the first 30 ms of each climb (~1 in 6 of
     the requests on a real clock; on this one, its 2 ms ticks exact, the publications fall
-    later in the climb: none), where every request is served when it keeps up."""
-    r = RealtimeRunner(loop)
+    later in the climb: none), where every request is served when it keeps up. (Frames
+    rendered at their publication: a frame thread's render takes real time, which this
+    clock does not wait for.)"""
+    r = RealtimeRunner(loop, frame_thread=False)
     r.start()
 
     def frames_for_20_requests() -> int:  # a page asking, again and again, for 1 s

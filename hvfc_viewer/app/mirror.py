@@ -141,21 +141,23 @@ class SceneMirror:
         """The published display frame (unmarked, at its resolution) with what its 2D
         marks show (detection, p_d, the tip's recent pixel path), or None before the first
         frame: each browser draws the marks at the size it shows it (views)."""
-        s = pub.snapshot
         if pub.image is None:
             return None
-        p_meas = None if s.p_meas is None else np.array(s.p_meas, float)
-        return CameraFrame(pub.image, pub.image_scale, p_meas, np.array(s.p_d, float),
-                           tuple(p for _, p in self.path), np.array(s.x, float))
+        seen = pub.image_snapshot or pub.snapshot  # the frame's moment (p_d: the newest)
+        p_meas = None if seen.p_meas is None else np.array(seen.p_meas, float)
+        return CameraFrame(pub.image, pub.image_scale, p_meas,
+                           np.array(pub.snapshot.p_d, float),
+                           tuple(p for _, p in self.path), np.array(seen.x, float))
 
     def picture_frame(self, pub: Published, frame: CameraFrame) -> ScenePicture:
         """`frame` (a full-resolution `camera_frame`) as the camera view's picture: with
         the 3D scene's overlays, hidden where the frame's depth (if it has one) shows
         something in front; drawn for each browser's size when it is sent."""
         s = pub.snapshot
+        seen = pub.image_snapshot or s  # the frame's moment: the tip and F_e it shows
         target = self.overlays.target_point(s.p_d, s.surface_offset)
         push = None
         if pub.grab_point is not None and np.linalg.norm(pub.spring_force) > 1e-9:
             push = (pub.grab_point.copy(), pub.spring_force.copy())
-        return ScenePicture(frame, self.camera, pub.depth, np.array(s.x, float),
-                            np.array(s.F_e, float), target, push)
+        return ScenePicture(frame, self.camera, pub.depth, np.array(seen.x, float),
+                            np.array(seen.F_e, float), target, push)

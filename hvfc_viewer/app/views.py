@@ -313,19 +313,28 @@ class ClientView:
         the full frame (its picture takes clicks to the pixel); the panel: the frame at
         the smallest resolution still as tall as the panel is drawn."""
         with self._lock:
-            mode, size = self.mode, self.pip_size
-        if mode == "camera":
+            return self._wanted_now()
+
+    def _wanted_now(self) -> tuple[bool, int] | None:
+        """`wanted`, with `_lock` held."""
+        if self.mode == "camera":
             return True, 1
-        if size == "hidden":
+        if self.pip_size == "hidden":
             return None
-        return False, display_scale(self._drawn_height(size), self.H)
+        return False, display_scale(self._drawn_height(self.pip_size), self.H)
+
+    def _ask_for_next_frame(self) -> None:
+        """Ask the loop for the frame this browser shows next, if any: read and asked
+        under `_lock`, so a panel hidden meanwhile never gets a frame asked for after."""
+        with self._lock:
+            want = None if self._closed else self._wanted_now()
+            if want is not None:
+                self._want_frame(*want)
 
     def _stream(self) -> None:
         sent = 0
         while True:
-            want = self.wanted()
-            if want is not None and not self._closed:  # (a browser gone asks for none)
-                self._want_frame(*want)  # ready for the next one
+            self._ask_for_next_frame()  # ready for the next one (a browser gone: none)
             with self._cond:
                 if not self._closed and (self._frame is None or self._frame_seq == sent):
                     self._cond.wait(0.5)
@@ -359,9 +368,7 @@ class ClientView:
             # its next publication while this browser still decodes the last one, so the
             # rest, not the publications' phase, paces the stream (one browser gets as
             # many images as eight: bench_server.py --clients 1 8).
-            want = self.wanted()
-            if want is not None:
-                self._want_frame(*want)
+            self._ask_for_next_frame()
             rest = MIN_IMAGE_PERIOD - (time.monotonic() - t_sent)
             if rest > 0.0:  # a page that draws fast still gets the time to decode it
                 time.sleep(rest)

@@ -5,12 +5,62 @@ state (`data`, `render_model`, `scene`)."""
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import mujoco
 import numpy as np
 
 from .camera import PinholeCamera
 from .robot import MARKER_RADIUS
 from .world import MARKER
+
+
+@dataclass(frozen=True)
+class Posture:
+    """What a render needs of the plant's state, copied (safe to hand to another thread)."""
+
+    time: float  # [s] simulated
+    qpos: np.ndarray
+    mocap_pos: np.ndarray  # the surface's pose
+
+
+class PostureRenders:
+    """The camera's RGB and depth renders of a `Posture`, with a MjData and MuJoCo
+    renderers of their own: for a thread other than the plant's owner (a renderer's GL
+    context belongs to the thread that made it: make, use and `close` them on one)."""
+
+    def __init__(self, render_model: mujoco.MjModel, camera: int,
+                 scene_option: mujoco.MjvOption, width: int, height: int) -> None:
+        self.model, self.camera, self.scene_option = render_model, camera, scene_option
+        self.width, self.height = width, height
+        self._data = mujoco.MjData(render_model)
+        self._renderers: dict[tuple[str, int], mujoco.Renderer] = {}  # (kind, scale)
+
+    def render(self, posture: Posture, kind: str = "rgb", scale: int = 1) -> np.ndarray:
+        """The camera's `kind` image ("rgb" or "depth" [m]) of `posture` at 1/`scale` of
+        its resolution (as `CameraRenders.render_display` and `render_depth`)."""
+        if not (type(scale) is int and scale >= 1 and self.width % scale == 0
+                and self.height % scale == 0):
+            raise ValueError(f"display scale: expected a whole divisor of the camera's "
+                             f"{self.width}x{self.height}, got {scale!r}")
+        r = self._renderers.get((kind, scale))
+        if r is None:
+            r = self._renderers[(kind, scale)] = mujoco.Renderer(
+                self.model, self.height // scale, self.width // scale)
+            if kind == "depth":
+                r.enable_depth_rendering()
+        d = self._data
+        d.qpos[:] = posture.qpos
+        d.mocap_pos[:] = posture.mocap_pos
+        mujoco.mj_kinematics(self.model, d)
+        mujoco.mj_camlight(self.model, d)
+        r.update_scene(d, self.camera, self.scene_option)
+        return r.render().copy()  # (the renderer's own buffer: the next render's)
+
+    def close(self) -> None:
+        for r in self._renderers.values():
+            r.close()
+        self._renderers.clear()
 
 
 class CameraRenders:
@@ -24,6 +74,17 @@ class CameraRenders:
         cam = self.scene.camera
         return PinholeCamera.from_mujoco(d.cam_xpos[self._camera], d.cam_xmat[self._camera],
                                          cam.fovy_deg, cam.width, cam.height)
+
+    def posture(self) -> Posture:
+        """The plant's state as a render needs it, copied (for `PostureRenders`)."""
+        d = self.data
+        return Posture(float(d.time), d.qpos.copy(), d.mocap_pos.copy())
+
+    def posture_renders(self) -> PostureRenders:
+        """Renders of the camera of this plant's scene for another thread (`Posture`)."""
+        cam = self.scene.camera
+        return PostureRenders(self.render_model, self._camera, self._scene_option,
+                              cam.width, cam.height)
 
     def _render_state(self) -> mujoco.MjData:
         """The render model's data at the plant's current joint positions."""

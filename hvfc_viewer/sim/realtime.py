@@ -10,12 +10,12 @@ Display frames: the camera frame a page shows is rendered when a reader has aske
 pages take (vision may read a small window only), at the largest resolution asked for
 since the last one (a reader that draws it small asks for 1/2 of it). A reader that draws
 the 3D overlays into the image (a camera view) asks for its depth image too, at
-1/DEPTH_SCALE of its resolution, rendered again when it is DEPTH_MAX_AGE old. The loop's
-thread pays for them: a full frame 9.5-12.5 ms, one at half resolution 5.8-7.2, a depth
-image at half resolution 5-5.7 ms, at a quarter 3.4 (the first line of
-benchmarks/bench_server.py). The loop comes first: while it is more than FRAME_MAX_LAG
-behind wall-clock time, a wanted frame waits for a later publication (the pages then get
-fewer images, the loop keeps real time).
+1/DEPTH_SCALE of its resolution, rendered again when it is DEPTH_MAX_AGE old. They are
+rendered on a thread of their own (`display_frames`), from a copy of the posture, while
+the loop ticks on; a frame comes with the loop's state at its moment
+(`Published.image_snapshot`: what its marks show). While the loop is more than
+FRAME_MAX_LAG behind wall-clock time, a wanted frame waits for a later publication (the
+pages then get fewer images, the loop keeps real time).
 
 Pacing: simulated time follows wall-clock time. When the machine cannot keep up, the
 runner drops the deficit (it runs slower than real time instead of bursting to catch up)
@@ -25,10 +25,7 @@ A real robot (the loop's `rig`) paces itself: its read() blocks until its next c
 tick, so the runner never sleeps between ticks; while paused it goes on with
 `Loop.hold_tick` (the robot held by gravity compensation and joint damping, never left
 without a command); once the robot has stopped (`Loop.robot_error`: a reflex, a lost
-connection) it only applies commands (reset recovers the robot) and publishes. The
-display frames are rendered on the loop's thread (a full frame ~10 ms on a CPU): on a
-real robot the robot counts those ticks as missed (`missed_deadlines`); a page that asks
-for no frame costs it nothing.
+connection) it only applies commands (reset recovers the robot) and publishes.
 """
 
 from __future__ import annotations
@@ -43,6 +40,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..rig.plant import DISTURBANCE_MAX_N
+from .display_frames import DisplayFrames, FrameOrder
 from .loop import Loop, Snapshot
 
 MAX_LAG = 0.1  # [s] behind wall clock by more than this: drop the deficit
@@ -62,6 +60,7 @@ class Published:
     image: np.ndarray | None  # the newest display frame (RGB), None before the first
     image_scale: int  # its resolution: 1/image_scale of the camera's (1: full)
     image_seq: int  # increases with every new display frame
+    image_snapshot: Snapshot | None  # the loop's state at the display frame's moment
     image_time: float  # [s] simulated time the display frame was rendered at (-1: none yet)
     depth: np.ndarray | None  # [m] that frame's depth image (1/DEPTH_SCALE), if one was asked
     depth_time: float  # [s] simulated time the depth image was rendered at (-1: none)
@@ -79,8 +78,11 @@ class RealtimeRunner:
     """Runs `loop.tick()` at 1 kHz simulated time, paced to real time, in its own thread."""
 
     def __init__(self, loop: Loop, publish_hz: float = 30.0, realtime: bool = True,
-                 spring_stiffness: float = 150.0) -> None:
+                 spring_stiffness: float = 150.0, frame_thread: bool = True) -> None:
+        """`frame_thread`: display frames rendered on a thread of their own (False: on
+        the loop's, at the publication that orders them)."""
         self.loop = loop
+        self.frame_thread = frame_thread
         self.publish_period = 1.0 / publish_hz
         self.realtime = realtime
         self.spring_stiffness = spring_stiffness  # [N/m] gizmo spring
@@ -102,6 +104,8 @@ class RealtimeRunner:
         self._image: np.ndarray | None = None
         self._depth: np.ndarray | None = None
         self._image_seq = 0
+        self._image_snapshot: Snapshot | None = None
+        self._frames: DisplayFrames | None = None  # made on the loop's thread, by _run
         self._image_scale = 1
         self._image_time = -1.0  # [s] simulated time of the display frame
         self._depth_time = -1.0  # [s] simulated time of its depth image
@@ -234,35 +238,54 @@ class RealtimeRunner:
         d = loop.plant.data
         dist = loop.plant.disturbance()
         force = dist[1] if dist is not None and self._spring is not None else np.zeros(3)
-        if self._scale_wanted and lag < FRAME_MAX_LAG:  # else: at a later one
-            with self._scale_lock:
-                depth, self._depth_wanted = self._depth_wanted, False
-                scale, self._scale_wanted = self._scale_wanted, 0
-                self._frame_in_flight = True  # (until it is published, below)
-            t = loop.plant.time
-            fresh = (self._image is None or t != self._image_time  # paused: the same picture
-                     or scale < self._image_scale)  # (unless it is asked for larger)
-            if fresh:  # the loop's thread owns the plant
-                self._image = loop.plant.render_display(scale).copy()
-                self._image_seq += 1
-                self._image_time = t
-                self._image_scale = scale
-            recent = self._depth is not None and 0.0 <= t - self._depth_time < DEPTH_MAX_AGE
-            if depth and not recent:
-                self._depth = loop.plant.render_depth(DEPTH_SCALE)
-                self._depth_time = t
-            elif not recent:
-                self._depth = None
+        frames = self._frames
+        self._take_frame(frames)
+        if self._scale_wanted and lag < FRAME_MAX_LAG and not frames.busy:  # else: later
+            self._order_frame(frames, snap)
         self._seq += 1
         self._latest = Published(
             seq=self._seq, snapshot=snap, image=self._image, image_scale=self._image_scale,
-            image_seq=self._image_seq,
+            image_seq=self._image_seq, image_snapshot=self._image_snapshot,
             image_time=self._image_time if self._image is not None else -1.0,
             depth=self._depth, depth_time=self._depth_time if self._depth is not None else -1.0,
             body_pos=d.xpos.copy(), body_quat=d.xquat.copy(), grab_point=self._grab_point(),
             rtf=self._rtf(), behind=self._behind, paused=self._paused, spring_force=force,
             push_clipped=self._push_clipped and self._spring is not None)
-        self._frame_in_flight = False
+        self._frame_in_flight = frames.busy  # (a frame ordered: until it is published)
+
+    def _order_frame(self, frames: DisplayFrames, snap: Snapshot) -> None:
+        """Hand the frame the browsers asked for to the frame thread (nothing to render:
+        paused, the same picture; its depth image, when a recent one will do)."""
+        with self._scale_lock:
+            depth, self._depth_wanted = self._depth_wanted, False
+            scale, self._scale_wanted = self._scale_wanted, 0
+            self._frame_in_flight = True  # (until it is published)
+        t = self.loop.plant.time
+        fresh = (self._image is None or t != self._image_time  # paused: the same picture
+                 or scale < self._image_scale)  # (unless it is asked for larger)
+        recent = self._depth is not None and 0.0 <= t - self._depth_time < DEPTH_MAX_AGE
+        if not depth and not recent:
+            self._depth = None
+        if fresh or (depth and not recent):
+            frames.order(FrameOrder(self.loop.plant.posture(), snap,
+                                    scale if fresh else None,
+                                    DEPTH_SCALE if depth and not recent else None))
+
+    def _take_frame(self, frames: DisplayFrames) -> None:
+        """The frame the frame thread has rendered since, if any, into the publications."""
+        done = frames.take()
+        if done is None:
+            return
+        if done.error is not None:
+            self.errors.append(f"display frame: {done.error}")
+        order = done.order
+        if done.image is not None:
+            self._image, self._image_snapshot = done.image, order.snapshot
+            self._image_seq += 1
+            self._image_time = order.posture.time
+            self._image_scale = order.scale
+        if done.depth is not None:
+            self._depth, self._depth_time = done.depth, order.posture.time
 
     def _rtf(self) -> float:
         s = self._rtf_samples
@@ -271,12 +294,14 @@ class RealtimeRunner:
         return (s[-1][1] - s[0][1]) / (s[-1][0] - s[0][0])
 
     def _run(self) -> None:
+        self._frames = DisplayFrames(self.loop.plant.posture_renders(), self.frame_thread)
         try:
             if self.loop.rig is not None:
                 self._run_robot()
             else:
                 self._run_paced()
         finally:  # GL contexts belong to the thread that made them: close them here
+            self._frames.close()
             self.loop.close()
 
     def _run_robot(self) -> None:
