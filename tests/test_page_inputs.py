@@ -321,6 +321,9 @@ def fuzz_one(app, view, label, updates):
 
 def run_fuzz(app, browser, examples):
     _, view = browser
+    # (the help's close button lives only while its modal is open: the fuzz's controls are
+    # the page's without it, whatever a test before left open)
+    app.controls.help.close(view.client.client_id)
     @settings(max_examples=examples, deadline=None, database=None,
               suppress_health_check=list(HealthCheck))
     @given(gui_updates(controls(app, view)))
@@ -331,6 +334,7 @@ def run_fuzz(app, browser, examples):
         fuzz()
     finally:
         view.leave_camera_view()
+        app.controls.help.close(view.client.client_id)
         app.runner.set_paused(False)
     t0 = app.runner.latest().snapshot.t
     wait_until(lambda: app.runner.latest().snapshot.t > t0 + 0.1, what="the loop running")

@@ -315,8 +315,7 @@ class ClientView:
         with self._lock:
             return self._wanted_now()
 
-    def _wanted_now(self) -> tuple[bool, int] | None:
-        """`wanted`, with `_lock` held."""
+    def _wanted_now(self) -> tuple[bool, int] | None:  # (`wanted`, with `_lock` held)
         if self.mode == "camera":
             return True, 1
         if self.pip_size == "hidden":
