@@ -77,6 +77,138 @@ def test_the_feed_forward_moves_the_image_as_the_target_moves(robot):
     assert np.abs(dF).max() == pytest.approx(0.02) and np.array_equal(last, dF)
 
 
+SURFACE_N = np.array([0.3, -0.2, 1.0]) / np.linalg.norm([0.3, -0.2, 1.0])  # a tilted one
+
+
+def _slide_on_surface(speed=0.05):
+    """A tip sliding along the tilted surface SURFACE_N, pressed with 8 N, mu = 0.3: the
+    tip's velocity [m/s] and the force it applies F_e [N] (normal and friction)."""
+    slide = np.cross(SURFACE_N, [1.0, 0.0, 0.0])
+    slide *= speed / np.linalg.norm(slide)
+    return slide, -8.0 * SURFACE_N - 0.3 * 8.0 * slide / speed
+
+
+def test_the_surface_s_normal_is_read_from_the_force_without_the_friction():
+    """In contact, the normal starts as F_e's direction (tilted by the friction), then F_e
+    without its part along the sliding: within 0.5 deg after 0.5 s of sliding; a weight 1
+    seen from the front, 0 seen near edge-on; out of contact 0, and forgotten."""
+    from hvfc_viewer.control.extended import SURFACE_MIN_SIGHT, surface_normal
+
+    xp = ExtendedGains().packed(np.array([0.0, 0.0, -1.0]), 0.001).fields
+    state = Packed(CONTROLLER_STATE).fields
+    slide, F_e = _slide_on_surface()
+    zeta, out = -SURFACE_N, np.empty(3)
+
+    def tilt():
+        return np.degrees(np.arccos(min(1.0, abs(out @ SURFACE_N))))
+
+    x = np.array([0.5, 0.1, 0.3])
+    assert surface_normal(xp, state, 1.0, F_e, x, slide, zeta, out) == 1.0
+    assert tilt() == pytest.approx(np.degrees(np.arctan(0.3)), abs=1e-6)  # F_e's own
+    for _ in range(500):
+        x = x + slide * 0.001
+        weight = surface_normal(xp, state, 1.0, F_e, x, slide, zeta, out)
+    assert weight == 1.0 and tilt() < 0.5
+    edge_on = np.cross(SURFACE_N, slide)
+    edge_on = edge_on / np.linalg.norm(edge_on) + 0.5 * SURFACE_MIN_SIGHT * SURFACE_N
+    assert surface_normal(xp, state, 1.0, F_e, x, slide, edge_on / np.linalg.norm(edge_on),
+                          out) == 0.0
+    assert surface_normal(xp, state, 0.0, F_e, x, slide, zeta, out) == 0.0
+    assert np.all(np.asarray(state.normal) == 0.0)
+
+
+def _tick_in_contact(rng, zeta):
+    """A TICK record with the law's terms a surface-frame step reads, random."""
+    from hvfc_viewer.control.records import TICK
+
+    t = Packed(TICK).fields
+    t.k_s, t.k_f = 0.7, 3.0  # (the press's and the grazing views' scales)
+    t.law.zeta = zeta
+    t.law.p_tilde, t.law.eta = rng.normal(0, 20, 2), rng.uniform(-0.3, 0.3, 2)
+    t.law.dx, t.law.F_tilde = rng.normal(0, 0.05, 3), rng.normal(0, 2.0, 3)
+    A = rng.normal(size=(3, 3))
+    t.law.Lambda = A @ A.T + 2.0 * np.eye(3)
+    return t
+
+
+def test_the_surface_frame_splits_along_the_normal_what_hvfc_splits_along_zeta():
+    """HVFC's F_net plus the surface frame's dF: the vision force slid along zeta into the
+    surface's plane (the same force across zeta, none along n), the force loop along n with
+    k_f unscaled, K_I's damping across n; and the tangent acceleration: what is not the
+    force loop or the damping along n accelerates the tip in the surface's plane only."""
+    from hvfc_viewer.control.extended import surface_frame_force, tangent_acceleration
+
+    rng = np.random.default_rng(7)
+    zeta = CAMERA.ray(np.array([300.0, 250.0]))
+    n = SURFACE_N
+    gains = Gains.make(K_v=[9.0, 10.0, 11.0], K_I=[30.0, 34.0, 38.0], k_f=0.8)
+    g, cam = gains.packed.fields, CAMERA.packed.view(CAMERA_RECORD)[0]
+    t = _tick_in_contact(rng, zeta)
+    o = t.law
+    Ks = np.asarray(gains.K_s)[:2] * t.k_s
+    Ksp = Ks * np.asarray(o.p_tilde)
+    R = CAMERA.R
+    V = R[0] * Ksp[0] + R[1] * Ksp[1] - R[2] * (np.asarray(o.eta) @ Ksp)  # Property 1
+    KI, Ft, dx = np.asarray(gains.K_I), np.asarray(o.F_tilde), np.asarray(o.dx)
+    Z, N = np.outer(zeta, zeta), np.outer(n, n)
+    hvfc_net = -(np.asarray(gains.K_v) * dx + V + 0.8 * 3.0 * Z @ Ft + (np.eye(3) - Z) @ (KI * dx))
+    dF = np.zeros(3)
+    surface_frame_force(t, g, cam, n, 1.0, dF)
+    vision = hvfc_net + dF + np.asarray(gains.K_v) * dx + 0.8 * N @ Ft + (np.eye(3) - N) @ (KI * dx)
+    assert abs(n @ vision) < 1e-12  # presses on nothing
+    np.testing.assert_allclose((np.eye(3) - Z) @ -vision, (np.eye(3) - Z) @ V, atol=1e-12)
+    half = np.zeros(3)
+    surface_frame_force(t, g, cam, n, 0.5, half)
+    np.testing.assert_allclose(half, 0.5 * dF, atol=1e-15)
+    o.F_net = hvfc_net
+    tangent_acceleration(t, g, n, 1.0, np.asarray(o.F_net), dF)
+    normal = -(0.8 * (n @ Ft) + n @ (np.asarray(gains.K_v) * dx))
+    rest = hvfc_net + dF - normal * n
+    assert abs(n @ np.linalg.solve(np.asarray(o.Lambda), rest)) < 1e-12
+
+
+def test_in_contact_the_feed_forward_slides_in_the_surface_s_plane(robot):
+    """With the surface's normal n for zeta, dx_d solves [a_1; a_2; n] dx_d = [z du_d;
+    z dv_d; 0]: the tip's pixel moves by dp_d and the tip stays on the surface."""
+    q = np.deg2rad(Q0_DEG)
+    x = robot.tool_position(q)
+    p_d = CAMERA.project(x)[:2]
+    dp_d = np.array([12.0, -7.0])  # [px/s]
+    zeta = CAMERA.ray(p_d)
+    n = SURFACE_N
+    gains = Gains.make(K_v=[9.0, 10.0, 11.0], K_I=[30.0, 34.0, 38.0])
+    xp = ExtendedGains(K_ff=1.0, K_o=0.0, B_o=0.0).packed(np.array([0.0, 0.0, -1.0]),
+                                                          0.001).fields
+    xp.ff_rate = 1e9
+    cam = CAMERA.packed.view(CAMERA_RECORD)[0]
+    dF = np.empty(3)
+    extended_force(xp, x, p_d, dp_d, n, gains.packed.fields, cam, np.zeros(3), dF)
+    P = np.eye(3) - np.outer(n, n)
+    v = np.linalg.solve(np.diag(gains.K_v) + P @ np.diag(gains.K_I), dF)
+    h = 1e-4
+    np.testing.assert_allclose((CAMERA.project(x + h * v)[:2] - p_d) / h, dp_d, rtol=1e-3)
+    assert abs(n @ v) < 1e-12 and abs(zeta @ v) > 1e-4  # on the surface, off zeta's plane
+
+
+def test_out_of_contact_the_tip_reaches_the_surface_no_faster_than_v_touch():
+    """Out of contact, the speed above v_touch is damped (B_TOUCH): none below it, none in
+    contact, none with v_touch = 0."""
+    from hvfc_viewer.control.extended import B_TOUCH, touch_speed_limit
+
+    xp = ExtendedGains(v_touch=0.05).packed(np.array([0.0, 0.0, -1.0]), 0.001).fields
+    fast, slow = np.array([0.06, -0.08, 0.0]), np.array([0.03, 0.0, -0.02])
+    dF = np.zeros(3)
+    touch_speed_limit(xp, 0.0, fast, dF)
+    np.testing.assert_allclose(dF, -B_TOUCH * (1.0 - 0.05 / 0.1) * fast, rtol=1e-12)
+    for in_contact, dx in ((0.0, slow), (1.0, fast)):
+        dF = np.zeros(3)
+        touch_speed_limit(xp, in_contact, dx, dF)
+        assert np.all(dF == 0.0)
+    xp.v_touch = 0.0
+    touch_speed_limit(xp, 0.0, fast, dF)
+    assert np.all(dF == 0.0)
+
+
 def test_the_axis_hold_acts_in_the_nullspace_only(robot):
     """N^T J_w^T (K_o (a x a_0) - B_o w) leaves the tip's acceleration untouched:
     J M^-1 tau_o = 0."""
@@ -125,7 +257,7 @@ def test_the_touch_down_terms_act_only_while_the_force_ramps_up():
 def test_with_its_terms_off_the_extended_law_is_hvfc():
     sc = scenario_from_dict({"duration": 1.0, "controller": {
         "K_ff": 0.0, "K_o": 0.0, "B_o": 0.0, "press_first": False, "B_t": 0.0,
-        "c_graze": 0.0}})
+        "c_graze": 0.0, "surface_frame": False, "v_touch": 0.0}})
     logs = {}
     for law in ("hvfc", "extended"):
         loop = Loop.from_scenario(sc, vision="project", law=law)

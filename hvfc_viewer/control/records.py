@@ -65,10 +65,12 @@ FORCE_PARAMS = _record(("f_d",), ("threshold",), ("approach_speed",), ("ramp",),
 # been passed; the vision weight w in [0, 1] and the point [m] that holds the tip's place
 # while the marker is not seen; the extended law's feed-forward force [N] of the last tick
 # and the share of the vision stiffness press-then-slide holds back; the last tick's
-# control force F_c [N] (a user's law: its F_net), the direction of F_d along F_c
+# control force F_c [N] (a user's law: its F_net), the direction of F_d along F_c; the
+# extended law's surface normal (world; 0 until a contact shows it) and the tip's position
+# low-passed while in contact [m]
 CONTROLLER_STATE = _record(("contact",), ("ticks",), ("f_ref",), ("touch",), ("reflex",),
                            ("over",), ("w",), ("hold", 3), ("ff", 3), ("press",),
-                           ("F_c_last", 3))
+                           ("F_c_last", 3), ("normal", 3), ("slide", 3))
 
 # The safety layer's parameters: the force bound [N] (NaN: 3 f_d), the reflex's pull-back
 # gain, the tool-tip speed limit [m/s] and its brake [N s/m], the ticks a limit may be held
@@ -91,9 +93,11 @@ SAFETY_STATE = _record(("stop",), ("reason",), ("stops",), ("active",), ("held",
 # stiffness [N m/rad] and damping [N m s/rad], the axis it holds (world, set at reset), the
 # feed-forward force's rate limit [N per tick], press-then-slide (0/1), the touch-down
 # damping [N s/m], press-then-slide's largest fall of the vision scale per tick, the
-# grazing views' threshold c_graze
+# grazing views' threshold c_graze, the force along the surface's normal in contact (0/1), the
+# speed [m/s] out of contact, the share of a tick's normal taken into the held one
 EXTENDED_PARAMS = _record(("K_ff",), ("K_o",), ("B_o",), ("axis", 3), ("ff_rate",),
-                          ("press",), ("B_t",), ("press_rate",), ("c_graze",))
+                          ("press",), ("B_t",), ("press_rate",), ("c_graze",),
+                          ("surface_frame",), ("v_touch",), ("normal_rate",))
 
 # The inputs of a law (control/api.py): the state, the model terms, the measurements and
 # the references of one tick (their meaning: api.py's docstring)

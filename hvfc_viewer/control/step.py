@@ -26,8 +26,12 @@ from .extended import (
     axis_hold_torque,
     extended_force,
     grazing_scale,
+    surface_frame_force,
+    surface_normal,
+    tangent_acceleration,
     touch_down_damping,
     touch_down_scale,
+    touch_speed_limit,
 )
 from .kernels import _solve_spd, desired_force, force_reference, guard, line_of_sight, run_law
 from .layout import (
@@ -166,16 +170,28 @@ def _after_law(J, M, g, x, q, dq, t, P, S, row):
 
 @njit(**_OPTS)
 def _extended_terms(J, M, x, dq, t, P, S, f_ref):
-    """The extended law's terms on top of HVFC (extended.py): the feed-forward force,
-    faded with the vision weight, the touch-down damping (not faded: the force loop runs on
-    unseen), into F_c, F_net and tau; then the tool's axis held in the nullspace."""
+    """The extended law's terms on top of HVFC (extended.py): in contact, the split along
+    the surface's normal; the feed-forward force, faded with the vision weight, the
+    touch-down damping (not faded: the force loop runs on unseen), into F_c, F_net and
+    tau; then the tool's axis held in the nullspace."""
     n = NQ
     c, xp, o = S.controller, P.extended, t.law
     dF = np.empty(3)
-    extended_force(xp, x, t.refs.p_d, t.refs.dp_d, o.zeta, P.gains, P.camera, c.ff, dF)
+    s = np.empty(3)  # the frame's normal: the surface's, else the line of sight
+    weight = 0.0
+    if xp.surface_frame > 0.0:
+        weight = surface_normal(xp, c, c.contact, t.meas.F_e, x, o.dx, o.zeta, s)
+    if weight == 0.0:
+        s[0], s[1], s[2] = o.zeta[0], o.zeta[1], o.zeta[2]
+    extended_force(xp, x, t.refs.p_d, t.refs.dp_d, s, P.gains, P.camera, c.ff, dF)
     for r in range(3):
         dF[r] *= c.w
-    touch_down_damping(xp, c.contact, f_ref, P.force.f_d, o.zeta, o.dx, dF)
+    if weight > 0.0:
+        surface_frame_force(t, P.gains, P.camera, s, weight, dF)
+    touch_down_damping(xp, c.contact, f_ref, P.force.f_d, s, o.dx, dF)
+    touch_speed_limit(xp, c.contact, o.dx, dF)
+    if weight > 0.0:
+        tangent_acceleration(t, P.gains, s, weight, o.F_net, dF)
     for r in range(3):
         o.F_c[r] += dF[r]
         o.F_net[r] += dF[r]
