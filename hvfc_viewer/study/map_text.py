@@ -236,8 +236,8 @@ def map_why(cams) -> list[str]:
 
 
 def extended_why(cams) -> list[str]:
-    """Why the extended law misses its force goal off the shipped view, and the change of
-    its logic the evidence points to."""
+    """Why the extended law misses its force goal off the shipped view, and what its split
+    along the surface's normal (off by default) does about it."""
     run = [c for c in cams if c.reading == "measured" and cm.extended_goals(c)
            and cm.extended_goals(c)["applies"]]
     ev = (max(run, key=lambda c: num(c.rows["extended"], "force_error_max_wiping_N"))
@@ -254,18 +254,17 @@ def extended_why(cams) -> list[str]:
         "it, so the damping -K_v (dx - dx_d) keeps the paper's bias zeta^T K_v dx. "
         + (_bias_evidence(ev, "extended") if ev is not None else ""),
         "",
-        "**A change of the extended law's logic the evidence points to** (control/extended.py, "
-        "the velocity feed-forward; not made here): give dx_d the surface's tangent plane "
-        "instead of the plane across the line of sight, i.e. replace the third row "
-        "zeta^T dx_d = 0 by n_hat^T dx_d = 0, with n_hat estimated from the measured force "
-        "with its friction part removed, n_hat = (F_e - (F_e . w) w) / ||...||, w the tool's "
-        "velocity direction while it slides (F_e/||F_e|| alone is tilted by atan(mu) = 17 "
-        "deg against the motion, which would leave a bias of K_v (F_e^T dx / ||F_e||) / "
-        "(zeta^T F_e/||F_e||)^2, about as large), and the row zeta^T dx_d = 0 kept out of "
-        "contact or while the tool is still. The damping then acts on the departure from "
-        "the sliding the target asks for, not on the sliding itself, and the bias along "
-        "zeta goes. What the scenario's keys alone can do (c_graze, T_press) is measured "
-        "by `hvfc sweep case1_map_extended` (docs/sweeps.md): a larger c_graze takes the "
-        "touch-down's error down to about 5 N at the low cameras, not to 1.5 N, and leaves "
-        "the wiping's bias.",
+        "**The split along the surface's normal** (`controller.surface_frame`, off by "
+        "default; docs/extended.md): in contact, the force loop along the normal n the "
+        "measured force shows (its friction part removed along the tool's velocity), the "
+        "vision force slid along zeta into the surface's plane, dx_d in that plane "
+        "(n^T dx_d = 0 for zeta^T dx_d = 0), and the tool's acceleration kept in it. It "
+        "removes the bias along zeta: within a pixel and 0.2 N over the wiping at the "
+        "map's cameras from 8 to 40 deg. It is off because it lets go of the surface for "
+        "a few ticks where the sliding starts or turns (the estimated normal tilts while "
+        "the friction lags the velocity), which puts its force error from the first "
+        "contact at f_d. What the scenario's keys alone can do (c_graze, T_press) is "
+        "measured by `hvfc sweep case1_map_extended` (docs/sweeps.md): a larger c_graze "
+        "takes the touch-down's error down to about 5 N at the low cameras, not to 1.5 N, "
+        "and leaves the wiping's bias.",
     ]
