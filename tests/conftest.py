@@ -88,6 +88,24 @@ def scaled(seconds: float) -> float:
     return seconds * slowness()
 
 
+def pytest_collection_finish(session):
+    """The wheel's build, install and first run (tests/test_wheel.py), about 1.5 minutes in
+    subprocesses, start now, beside the other tests, when its test is selected."""
+    if any(getattr(item, "module", None) is not None
+           and item.module.__name__ == "test_wheel" for item in session.items):
+        import test_wheel
+
+        test_wheel.start_in_background()
+
+
+def pytest_sessionfinish(session, exitstatus):
+    import sys
+
+    wheel = sys.modules.get("test_wheel")
+    if wheel is not None:
+        wheel.finish_background()
+
+
 def pytest_report_header(config):
     return f"machine slowness: x{slowness():.2f} (every test timeout is multiplied by it)"
 
