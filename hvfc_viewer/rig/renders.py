@@ -15,6 +15,34 @@ from .robot import MARKER_RADIUS
 from .world import MARKER
 
 
+def check_display_scale(width: int, height: int, scale) -> None:
+    """A display scale must be a whole divisor of the camera's resolution; ValueError else."""
+    if not (type(scale) is int and scale >= 1 and width % scale == 0
+            and height % scale == 0):
+        raise ValueError(f"display scale: expected a whole divisor of the camera's "
+                         f"{width}x{height}, got {scale!r}")
+
+
+def make_renderer(model: mujoco.MjModel, kind: str, width: int, height: int,
+                  scale: int) -> mujoco.Renderer:
+    """A MuJoCo renderer of `kind` ("rgb", "depth" or "segmentation") at 1/`scale`."""
+    r = mujoco.Renderer(model, height // scale, width // scale)
+    if kind == "depth":
+        r.enable_depth_rendering()
+    elif kind == "segmentation":
+        r.enable_segmentation_rendering()
+    return r
+
+
+def pose(model: mujoco.MjModel, data: mujoco.MjData, qpos: np.ndarray,
+         mocap_pos: np.ndarray) -> None:
+    """`data` at joint positions `qpos` and the surface at `mocap_pos`, as a render needs."""
+    data.qpos[:] = qpos
+    data.mocap_pos[:] = mocap_pos
+    mujoco.mj_kinematics(model, data)
+    mujoco.mj_camlight(model, data)
+
+
 @dataclass(frozen=True)
 class Posture:
     """What a render needs of the plant's state, copied (safe to hand to another thread)."""
@@ -39,22 +67,13 @@ class PostureRenders:
     def render(self, posture: Posture, kind: str = "rgb", scale: int = 1) -> np.ndarray:
         """The camera's `kind` image ("rgb" or "depth" [m]) of `posture` at 1/`scale` of
         its resolution (as `CameraRenders.render_display` and `render_depth`)."""
-        if not (type(scale) is int and scale >= 1 and self.width % scale == 0
-                and self.height % scale == 0):
-            raise ValueError(f"display scale: expected a whole divisor of the camera's "
-                             f"{self.width}x{self.height}, got {scale!r}")
+        check_display_scale(self.width, self.height, scale)
         r = self._renderers.get((kind, scale))
         if r is None:
-            r = self._renderers[(kind, scale)] = mujoco.Renderer(
-                self.model, self.height // scale, self.width // scale)
-            if kind == "depth":
-                r.enable_depth_rendering()
-        d = self._data
-        d.qpos[:] = posture.qpos
-        d.mocap_pos[:] = posture.mocap_pos
-        mujoco.mj_kinematics(self.model, d)
-        mujoco.mj_camlight(self.model, d)
-        r.update_scene(d, self.camera, self.scene_option)
+            r = self._renderers[(kind, scale)] = make_renderer(
+                self.model, kind, self.width, self.height, scale)
+        pose(self.model, self._data, posture.qpos, posture.mocap_pos)
+        r.update_scene(self._data, self.camera, self.scene_option)
         return r.render().copy()  # (the renderer's own buffer: the next render's)
 
     def close(self) -> None:
@@ -90,10 +109,7 @@ class CameraRenders:
         """The render model's data at the plant's current joint positions."""
         rd = self._render_data
         if rd is not self.data:
-            rd.qpos[:] = self.data.qpos
-            rd.mocap_pos[:] = self.data.mocap_pos
-            mujoco.mj_kinematics(self.render_model, rd)
-            mujoco.mj_camlight(self.render_model, rd)
+            pose(self.render_model, rd, self.data.qpos, self.data.mocap_pos)
         return rd
 
     def _render(self, kind: str = "rgb", scale: int = 1) -> np.ndarray:
@@ -102,12 +118,8 @@ class CameraRenders:
         r = self._renderers.get((kind, scale))
         if r is None:
             cam = self.scene.camera
-            r = self._renderers[(kind, scale)] = mujoco.Renderer(
-                self.render_model, cam.height // scale, cam.width // scale)
-            if kind == "depth":
-                r.enable_depth_rendering()
-            elif kind == "segmentation":
-                r.enable_segmentation_rendering()
+            r = self._renderers[(kind, scale)] = make_renderer(
+                self.render_model, kind, cam.width, cam.height, scale)
         r.update_scene(self._render_state(), self._camera, self._scene_option)
         return r.render()
 
@@ -123,10 +135,7 @@ class CameraRenders:
         not pay for the full one: at half resolution it costs about 0.6 of it); at scale 1,
         `render()`. `last_image` (the frame vision saw) changes only at scale 1."""
         cam = self.scene.camera
-        if not (type(scale) is int and scale >= 1 and cam.width % scale == 0
-                and cam.height % scale == 0):
-            raise ValueError(f"display scale: expected a whole divisor of the camera's "
-                             f"{cam.width}x{cam.height}, got {scale!r}")
+        check_display_scale(cam.width, cam.height, scale)
         if scale == 1:
             return self.render()
         return self._render("rgb", scale)
