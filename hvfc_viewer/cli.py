@@ -208,6 +208,8 @@ def build_parser() -> argparse.ArgumentParser:
                         "local Ray started here)")
     w.add_argument("--resume", action="store_true",
                    help="skip the cases already in OUT/results.csv")
+    w.add_argument("--no-figures", action="store_true",
+                   help="write results.csv and summary.md only, no figures")
     w.set_defaults(func=sweep_command)
     s = sub.add_parser("serve", help="start the browser teleoperation app")
     s.add_argument("--scenario", default=None,

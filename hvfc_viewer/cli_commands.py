@@ -101,17 +101,21 @@ def loopback_warning(host: str, can: str = "steer the robot (the page has no log
 
 
 def sweep_command(args: argparse.Namespace) -> int:
-    from .study.sweep import run_sweep
-    from .study.sweep_spec import load_spec
+    from .study.sweep_pool import start_pool
 
-    spec = load_spec(args.spec)  # every case validated before any runs
-    try:
-        result = run_sweep(spec, args.out, workers=args.workers, engine=args.engine,
-                           address=args.address, resume=args.resume)
-    except KeyboardInterrupt:
-        print(f"\nhvfc sweep: interrupted; the finished runs are in {args.out}/results.csv, "
-              f"--resume continues", file=sys.stderr)
-        return 130
+    with start_pool(args.engine, args.workers) as pool:  # first: its imports overlap ours
+        from .study.sweep import run_sweep
+        from .study.sweep_spec import load_spec
+
+        spec = load_spec(args.spec)  # every case validated before any runs
+        try:
+            result = run_sweep(spec, args.out, engine=args.engine, address=args.address,
+                               resume=args.resume, figures=not args.no_figures,
+                               workers=args.workers, pool=pool)
+        except KeyboardInterrupt:
+            print(f"\nhvfc sweep: interrupted; the finished runs are in {args.out}/"
+                  f"results.csv, --resume continues", file=sys.stderr)
+            return 130
     print(f"hvfc sweep: {len(result.rows)} rows in {result.out / 'results.csv'} "
           f"({result.refused} refused by the rig at their start); summary "
           f"{result.out / 'summary.md'}", file=sys.stderr)

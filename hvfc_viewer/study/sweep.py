@@ -7,6 +7,11 @@ elevation, min |zeta . n| over its target pixels) after its parameters. Rows are
 to DIR/results.csv as they finish, and the file is rewritten in case order (then law
 order) at the end, so its order never depends on which run finished first. `--resume`
 skips the (case, law) pairs already in the file.
+
+The process engine's workers (`sweep_pool.WorkerPool`) can be started first: the command
+starts them before it reads the spec, so that their imports overlap the parent's; each
+runs case after case (no per-case import). The figures are drawn after the runs, or not
+at all (`figures=False`).
 """
 
 from __future__ import annotations
@@ -21,6 +26,7 @@ from collections.abc import Callable, Iterable
 
 from ..errors import ConfigError
 from .sight import SIGHT_COLUMNS, sight
+from .sweep_pool import WorkerPool, check_workers
 from .sweep_spec import Case, SweepSpec, succeeded
 
 ENGINES = ("process", "ray")
@@ -103,22 +109,14 @@ def case_result(case_spec: dict, measure: Callable[[dict], dict]) -> dict:
 
 
 # -- engines ------------------------------------------------------------------------------
-def _run_process(specs: list[dict], workers: int, on_row: Callable[[dict], None],
-                 run: Callable[[dict], dict] = run_case) -> None:
-    """concurrent.futures: `workers` spawned processes (no fork of a process that may hold
-    threads or a GL context)."""
-    import multiprocessing
-    from concurrent.futures import ProcessPoolExecutor, as_completed
-
-    pool = ProcessPoolExecutor(max_workers=workers,
-                               mp_context=multiprocessing.get_context("spawn"))
-    try:
-        for fut in as_completed([pool.submit(run, s) for s in specs]):
-            on_row(fut.result())
-    except BaseException:
-        pool.shutdown(wait=False, cancel_futures=True)
-        raise
-    pool.shutdown(wait=True)
+def _run_process(specs: list[dict], pool: WorkerPool | None, workers: int,
+                 on_row: Callable[[dict], None], run: Callable[[dict], dict] = run_case) -> None:
+    """On `pool`, or on a pool of `workers` started here and closed after."""
+    if pool is not None:
+        pool.run(specs, run, on_row)
+        return
+    with WorkerPool(workers) as own:
+        own.run(specs, run, on_row)
 
 
 def _run_ray(specs: list[dict], workers: int, address: str | None,
@@ -280,18 +278,25 @@ class SweepResult:
     figures: list[pathlib.Path]
 
 
-def run_sweep(spec: SweepSpec, out: str | pathlib.Path, workers: int = 2,
+def run_sweep(spec: SweepSpec, out: str | pathlib.Path, workers: int | None = None,
               engine: str = "process", address: str | None = None, resume: bool = False,
-              progress: bool = True, run: Callable[[dict], dict] = run_case) -> SweepResult:
+              progress: bool = True, run: Callable[[dict], dict] = run_case,
+              figures: bool = True, pool: WorkerPool | None = None) -> SweepResult:
     """Run every (case, law) of `spec` not yet in OUT/results.csv on `engine`, then write
-    OUT/summary.md and the figures (sweep_figures.py). `run`: the task, a top-level
-    function (picklable) of a case spec to its row, `run_case` or one of its shape."""
+    OUT/summary.md and, unless `figures` is False, the figures (sweep_figures.py), after
+    the runs. `run`: the task, a top-level function (picklable) of a case spec to its row,
+    `run_case` or one of its shape. `pool`: the process engine's workers, started earlier
+    (`WorkerPool`; left open); `workers` is then the pool's, and otherwise 2 by default."""
     from .sweep_figures import write_figures, write_summary
 
     if engine not in ENGINES:
         raise ConfigError(f"engine: expected one of {ENGINES}, got {engine!r}")
-    if not isinstance(workers, int) or workers < 1:
-        raise ConfigError(f"workers: expected an integer >= 1, got {workers!r}")
+    if pool is not None and engine != "process":
+        raise ConfigError("a WorkerPool is the process engine's: pass none with engine ray")
+    if pool is not None and workers not in (None, pool.workers):
+        raise ConfigError(f"workers: {workers!r}, but the pool has {pool.workers}")
+    workers = pool.workers if pool is not None else 2 if workers is None else workers
+    check_workers(workers)
     if address and engine != "ray":
         raise ConfigError("--address is for --engine ray")
     out = pathlib.Path(out)
@@ -320,13 +325,13 @@ def run_sweep(spec: SweepSpec, out: str | pathlib.Path, workers: int = 2,
 
     if todo:
         if engine == "process":
-            _run_process(todo, workers, on_row, run)
+            _run_process(todo, pool, workers, on_row, run)
         else:
             _run_ray(todo, workers, address, on_row, run)
     rows = results.finish()
     wall = time.perf_counter() - t0
     errors = sum(1 for r in rows if r["error"])
-    figures = write_figures(spec, rows, out)
-    write_summary(spec, rows, out, figures, ran=len(todo), wall_s=wall, engine=where)
+    drawn = write_figures(spec, rows, out) if figures else []
+    write_summary(spec, rows, out, drawn, ran=len(todo), wall_s=wall, engine=where)
     return SweepResult(rows=rows, ran=len(todo), errors=errors, refused=len(refused), out=out,
-                       figures=figures)
+                       figures=drawn)

@@ -13,12 +13,7 @@ import math
 import pathlib
 import re
 
-import matplotlib
 import numpy as np
-from matplotlib import ticker
-from matplotlib.figure import Figure
-from matplotlib.lines import Line2D
-from matplotlib.patches import Patch
 
 from ..control.law import GRAZING
 from .sight import SIGHT_COLUMNS, SIGHT_LABELS
@@ -89,6 +84,9 @@ def _colour(i: int) -> str:
 def stability_map(spec: SweepSpec, rows: list[dict], path: pathlib.Path) -> pathlib.Path:
     """Final pixel error and final force error against min |zeta . n|, one colour per law;
     filled: a success, x: not."""
+    from matplotlib import ticker
+    from matplotlib.figure import Figure
+    from matplotlib.lines import Line2D
     fig = Figure(figsize=(7.5, 7.0), dpi=DPI)
     ax_px, ax_f = fig.subplots(2, 1, sharex=True)
     for i, law in enumerate(spec.laws):
@@ -134,6 +132,9 @@ def success_heatmap(spec: SweepSpec, rows: list[dict], law: str,
     """A 2-D grid's points, coloured by the fraction of its runs with `law` that succeed;
     each cell shows the median final pixel error [px] over the median final force error [N];
     grey: the rig refuses the case at its start (or its runs raised)."""
+    import matplotlib
+    from matplotlib.figure import Figure
+    from matplotlib.patches import Patch
     key_y, key_x = spec.grid_keys
     values = spec.grid_values
     ys, xs = values[key_y], values[key_x]
@@ -184,6 +185,7 @@ def success_heatmap(spec: SweepSpec, rows: list[dict], law: str,
 def metrics_vs_key(spec: SweepSpec, rows: list[dict], path: pathlib.Path) -> pathlib.Path:
     """A 1-D grid: pixel errors, force errors, peak force and contact fraction against the
     key, one colour per law."""
+    from matplotlib.figure import Figure
     (key,) = spec.grid_keys
     values = {c.case_id: np.atleast_1d(np.asarray(lookup(c.doc, key), float))
               for c in spec.cases}
