@@ -10,7 +10,9 @@ runs case after case: no per-case import.
 
 from __future__ import annotations
 
+import atexit
 import contextlib
+import os
 from collections.abc import Callable
 
 from ..errors import ConfigError
@@ -25,7 +27,7 @@ def check_workers(workers) -> None:
 
 
 def warm_worker() -> None:
-    """A worker's start: the modules every case needs (study.sweep, the runner), then one
+    """A worker's warm-up: the modules every case needs (study.sweep, the runner), then one
     10-tick run of the default scenario (projected vision), which imports what a first run
     imports (the meshes, numpy.ma) and fills numba's dispatch caches, so that no case pays
     for them. A case's result does not depend on it (tested). A warm-up that fails leaves
@@ -36,6 +38,15 @@ def warm_worker() -> None:
 
     with contextlib.suppress(Exception):
         run(load_scenario("default"), vision="project", duration=WARM_UP_S)
+
+
+def _start_worker(warm: bool) -> None:
+    """A worker's start (the pool's initializer): warmed if `warm`; and its exit made quick:
+    once multiprocessing has finished with it, the interpreter ends without tearing its
+    modules down (numba's, MuJoCo's: 0.3 s a worker here), which nothing needs."""
+    atexit.register(os._exit, 0)
+    if warm:
+        warm_worker()
 
 
 def _started() -> None:
@@ -57,7 +68,7 @@ class WorkerPool:
         self.workers = workers
         self.executor = ProcessPoolExecutor(
             max_workers=workers, mp_context=multiprocessing.get_context("spawn"),
-            initializer=warm_worker if warm else None)
+            initializer=_start_worker, initargs=(warm,))
         for _ in range(workers):
             self.executor.submit(_started)
 
