@@ -7,6 +7,7 @@ CI=true it must run.
 
 import csv
 import io
+import os
 import pathlib
 import shutil
 import subprocess
@@ -28,6 +29,7 @@ from hvfc_viewer.study.sweep import (
     run_sweep,
     succeeded,
 )
+from hvfc_viewer.study.sweep_pool import WorkerPool
 from hvfc_viewer.study.sweep_spec import apply_key, load_spec, shipped_sweeps
 
 SMALL = """
@@ -502,3 +504,124 @@ duration = 1.0
     assert "| 0.7064 | 2/2 | 2/2 |" in text and "| 0.4995 | 2/2 | 0/2 |" in text
     assert "| camera elevation over the horizontal [deg] | 30 .. 45 | 45 .. 45 |" in text
     assert "Successful cases by sensors.tau_e" in text and "| observer | 2/2 | 1/2 |" in text
+
+
+# -- the pool: started first, warmed once, kept; the figures skippable ----------------------
+TINY = """
+base = "default"
+laws = ["hvfc", "pvfc"]
+vision = "project"
+duration = 0.3
+
+[set]
+"metrics.start" = 0.1
+
+[grid]
+"force.f_d" = [6.0, 8.0]
+"""
+
+
+def worker_state(case_spec: dict) -> dict:
+    """A task of the shape of run_case, run in a worker: which process ran it, and whether
+    the simulator's modules were there before the case (the runner; the meshes, which only
+    a run imports)."""
+    return {**sweep.case_row(case_spec), "pid": os.getpid(),
+            "runner": "hvfc_viewer.sim.runner" in sys.modules,
+            "meshes": "hvfc_viewer.rig.meshes" in sys.modules}
+
+
+@pytest.fixture(scope="module")
+def warm_pool():
+    with WorkerPool(1) as pool:
+        yield pool
+
+
+def test_the_workers_are_warmed_once_and_kept_for_every_case_and_sweep(tmp_path, warm_pool):
+    specs = sweep.case_specs(load_spec(write(tmp_path, TINY)))
+    rows = []
+    warm_pool.run(specs, worker_state, rows.append)
+    warm_pool.run(specs, worker_state, rows.append)  # a second sweep on the same pool
+    pids = {r["pid"] for r in rows}
+    assert len(rows) == 8 and len(pids) == 1 and os.getpid() not in pids
+    assert all(r["runner"] and r["meshes"] for r in rows)  # imported before the first case
+    with WorkerPool(2, warm=False) as cold:
+        cold_rows = []
+        cold.run(specs[:1], worker_state, cold_rows.append)
+    assert not cold_rows[0]["meshes"]  # without the warm-up the first case imports them
+
+
+def test_the_results_are_the_same_with_and_without_the_warm_up(tmp_path, warm_pool):
+    spec = load_spec(write(tmp_path, TINY))
+    warm = run_sweep(spec, tmp_path / "warm", pool=warm_pool, progress=False, figures=False)
+    with WorkerPool(1, warm=False) as cold_pool:
+        cold = run_sweep(spec, tmp_path / "cold", pool=cold_pool, progress=False,
+                         figures=False)
+    assert warm.ran == cold.ran == 4 and warm.errors == cold.errors == 0
+    assert comparable(tmp_path / "warm" / "results.csv") == comparable(
+        tmp_path / "cold" / "results.csv")
+    direct = run_case(sweep.case_specs(spec)[3])  # and the same as a run made here
+    row = comparable(tmp_path / "warm" / "results.csv")[3]
+    assert row["force_error_final_N"] == str(direct["force_error_final_N"])
+    assert row["pixel_error_final_px"] == str(direct["pixel_error_final_px"])
+
+
+def test_figures_skipped_write_the_csv_and_the_summary_only(tmp_path, warm_pool):
+    spec = load_spec(write(tmp_path, TINY))
+    bare = run_sweep(spec, tmp_path / "bare", pool=warm_pool, progress=False, figures=False)
+    assert bare.figures == [] and bare.ran == 4
+    assert sorted(p.name for p in bare.out.iterdir()) == ["results.csv", "summary.md"]
+    summary = (bare.out / "summary.md").read_text()
+    assert "| hvfc |" in summary and "## Figures" not in summary
+    drawn = run_sweep(spec, tmp_path / "drawn", pool=warm_pool, progress=False)
+    assert {p.name for p in drawn.figures} == {"stability_map.png",
+                                               "metrics_vs_force.f_d.png"}
+    assert all(p.exists() for p in drawn.figures)
+    assert "## Figures" in (drawn.out / "summary.md").read_text()
+
+
+def test_a_pool_is_the_process_engines_and_has_its_own_worker_count(tmp_path):
+    from types import SimpleNamespace
+
+    spec = load_spec(write(tmp_path, TINY))
+    pool = SimpleNamespace(workers=2)  # checked before any run
+    with pytest.raises(ConfigError, match="engine ray"):
+        run_sweep(spec, tmp_path / "a", engine="ray", pool=pool, progress=False)
+    with pytest.raises(ConfigError, match="workers: 1, but the pool has 2"):
+        run_sweep(spec, tmp_path / "b", workers=1, pool=pool, progress=False)
+    with pytest.raises(ConfigError, match="workers: expected an integer >= 1, got 0"):
+        WorkerPool(0)
+
+
+def test_the_command_starts_the_pool_before_it_reads_the_spec(tmp_path, monkeypatch):
+    """`hvfc sweep`: the workers start first, so that their imports overlap the parent's;
+    --no-figures reaches run_sweep; the pool is closed after the sweep."""
+    from types import SimpleNamespace
+
+    from hvfc_viewer.study import sweep_pool, sweep_spec
+
+    events = []
+
+    class Pool:
+        def __init__(self, workers):
+            events.append(("pool", workers))
+            self.workers = workers
+
+        def __enter__(self):
+            return self
+
+        def __exit__(self, *exc):
+            events.append(("closed",))
+
+    def fake_run_sweep(spec, out, **kw):
+        events.append(("sweep", kw["figures"], kw["pool"].workers))
+        return SimpleNamespace(rows=[], out=pathlib.Path(out), refused=0, errors=0)
+
+    real_load = sweep_spec.load_spec
+    monkeypatch.setattr(sweep_pool, "WorkerPool", Pool)
+    monkeypatch.setattr(sweep_spec, "load_spec",
+                        lambda p: events.append(("spec",)) or real_load(p))
+    monkeypatch.setattr(sweep, "run_sweep", fake_run_sweep)
+    spec = write(tmp_path, TINY)
+    assert cli.main(["sweep", str(spec), "--out", str(tmp_path / "o"), "--workers", "1",
+                     "--no-figures"]) == 0
+    assert events == [("pool", 1), ("spec",), ("sweep", False, 1), ("closed",)]
