@@ -17,7 +17,9 @@ machine's load falls on both sides):
   each per repeat. series / parallel is what two cores give two independent runs, imports
   and the cores' sharing included: the most a sweep's second worker can give.
 
-Printed: per repeat each figure and the 1-minute load average after it; then the medians:
+Printed: per repeat each figure and the 1-minute load average after it, and the repeat's
+own speedup, ceiling and efficiency (its sweeps and pairs ran within a minute); then the
+medians:
 cases per minute and one case's wall and CPU time inside a worker (`wall_s`, `cpu_s` of
 results.csv; a run is single-threaded, so cpu_s / wall_s is the share of a core it got),
 the sweep's speedup (2-worker / 1-worker cases per minute), the ceiling (series time /
@@ -93,8 +95,8 @@ def main() -> None:
     ap.add_argument("--duration", type=float, default=10.0,
                     help="[s] simulated per case (default 10, the default scenario's)")
     ap.add_argument("--repeat", type=int, default=3, help="sweeps per worker count (3)")
-    ap.add_argument("--pairs", type=int, default=2,
-                    help="series and parallel pairs of hvfc run per repeat (2)")
+    ap.add_argument("--pairs", type=int, default=3,
+                    help="series and parallel pairs of hvfc run per repeat (3)")
     ap.add_argument("--engine", choices=("process", "ray"), default="process")
     ap.add_argument("--figures", action="store_true",
                     help="let the sweeps draw their figures (default: --no-figures)")
@@ -102,6 +104,7 @@ def main() -> None:
 
     sweeps: dict[int, list[dict]] = {1: [], 2: []}
     times: dict[bool, list[float]] = {False: [], True: []}
+    efficiencies: list[float] = []  # each repeat's, from its own sweeps and pairs
     with tempfile.TemporaryDirectory() as tmp:
         spec_path = Path(tmp) / "bench.toml"
         spec_path.write_text(SPEC.format(duration=args.duration,
@@ -123,6 +126,12 @@ def main() -> None:
                     print(f"  repeat {rep + 1}, two hvfc run "
                           f"{'in parallel' if parallel else 'in series'}: {t:.2f} s; "
                           f"load {load():.2f}", flush=True)
+            mine = {par: statistics.median(times[par][-args.pairs:]) for par in times}
+            rep_speedup = sweeps[2][-1]["cpm"] / sweeps[1][-1]["cpm"]
+            rep_ceiling = mine[False] / mine[True]
+            efficiencies.append(rep_speedup / rep_ceiling)
+            print(f"  repeat {rep + 1}: speedup {rep_speedup:.3f}x, ceiling {rep_ceiling:.3f}x, "
+                  f"efficiency {100 * efficiencies[-1]:.1f} %", flush=True)
 
     med = {w: {k: statistics.median(f[k] for f in sweeps[w]) for k in sweeps[w][0]}
            for w in sweeps}
@@ -144,7 +153,8 @@ def main() -> None:
     print(f"machine ceiling, two hvfc run in series / in parallel: {series:.2f} s / "
           f"{parallel:.2f} s = {ceiling:.3f}x")
     print(f"efficiency, speedup / ceiling: {100 * speedup / ceiling:.1f} % (goal >= 90 %); "
-          f"load at the end {load():.2f}")
+          f"each repeat's: {', '.join(f'{100 * e:.1f}' for e in efficiencies)} %; load at "
+          f"the end {load():.2f}")
 
 
 if __name__ == "__main__":
