@@ -1,6 +1,7 @@
 """The web app, headless: a websocket client speaking viser's protocol drives the server."""
 
 import contextlib
+import gc
 import gzip
 import math
 import os
@@ -582,6 +583,7 @@ def test_stop_leaves_no_thread_or_port_behind():
     assert time.perf_counter() - t0 < scaled(5.0)  # (not a timeout of its own: ~6 s)
     wait_until(lambda: {t.ident for t in threading.enumerate() if t.is_alive()} <= before,
                timeout=5.0, what="threads to end")
+    assert gc.get_freeze_count() == 0  # its startup heap given back to the collector
     with socket.socket() as s:  # nothing listens on the port any more (a server could
         s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)  # bind it again at once)
         s.bind(("127.0.0.1", port))

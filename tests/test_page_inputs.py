@@ -5,6 +5,7 @@ leaves nothing behind, whatever the moment it leaves."""
 
 import asyncio
 import contextlib
+import gc
 import math
 import threading
 import time
@@ -402,3 +403,8 @@ def test_quick_connections_leave_no_view_behind(app, browser):
     wait_until(lambda: len(app.views.all()) == before and len(app.server.get_clients())
                == before, what="every view gone", timeout=20)
     assert len(app.views._gone) <= 40
+    # the server's startup heap is out of the collector's reach, and the memory freed after
+    # the browsers left goes back to the system (`app/heap.py`)
+    assert gc.get_freeze_count() > 10_000
+    if app.memory_trim.can_trim:
+        wait_until(lambda: app.memory_trim.trims >= 1, what="a memory trim", timeout=10)

@@ -29,10 +29,12 @@ class Views:
                  gui_order: float,
                  refuse: Callable[[str, viser.ClientHandle], None] | None = None,
                  want_frame: Callable[[bool, int], None] = lambda depth, scale: None,
-                 on_pixel: Callable[[float, float, viser.ClientHandle], None] | None = None
-                 ) -> None:
+                 on_pixel: Callable[[float, float, viser.ClientHandle], None] | None = None,
+                 on_leave: Callable[[], None] = lambda: None) -> None:
+        """`on_leave` is called after each browser that leaves (`heap.MemoryTrim.request`)."""
         self._server, self.camera, self.fovy, self.gui_order = server, camera, fovy, gui_order
         self._refuse, self._want_frame, self._on_pixel = refuse, want_frame, on_pixel
+        self._on_leave = on_leave
         self._views: dict[int, ClientView] = {}
         self._gone: collections.OrderedDict[int, None] = collections.OrderedDict()
         self._lock = threading.Lock()
@@ -80,6 +82,7 @@ class Views:
                     self._gone.popitem(last=False)
         if view is not None:
             view.close()
+        self._on_leave()
 
     def get(self, client_id: int) -> ClientView | None:
         with self._lock:

@@ -37,6 +37,7 @@ from ..sim.scenario import Scenario, load_scenario
 from ..sim.targets import check_ellipse
 from .connections import Views
 from .controls import Controls
+from .heap import MemoryTrim, freeze_startup_heap, thaw_heap
 from .hints import Hints
 from .inputs import InputFunnel
 from .mirror import SceneMirror, surface_hit
@@ -88,6 +89,7 @@ class App:
         # the scene stay in view, and a narrower canvas is cheaper to draw.
         self.server.gui.main_panel.dock_right()
         self._stop = threading.Event()
+        self.memory_trim = MemoryTrim()
         self._publisher: threading.Thread | None = None
         self._dragging = False
         self._drag_refused = False  # this drag has been refused (and its browser told)
@@ -111,7 +113,8 @@ class App:
                            math.radians(self.scenario.scene.camera.fovy_deg),
                            gui_order=self.controls.view_order, refuse=self.refuse,
                            want_frame=self.runner.want_frame,
-                           on_pixel=self.controls.request_target)
+                           on_pixel=self.controls.request_target,
+                           on_leave=self.memory_trim.request)
         self.server.scene.on_click()(self._on_scene_click)
         # Target admission (rig/reach.py) on the browsers' callbacks, from the arm's latest
         # posture and the surface where it is now; its Pinocchio data is its own
@@ -138,6 +141,7 @@ class App:
         self._publisher = threading.Thread(target=self._publish_loop, name="hvfc-publisher",
                                            daemon=True)
         self._publisher.start()
+        freeze_startup_heap()
         return self
 
     def stop(self) -> None:
@@ -149,6 +153,8 @@ class App:
         self.views.close()
         self.runner.stop()
         self.server.stop()
+        self.memory_trim.stop()
+        thaw_heap()
 
     def refuse(self, reason: str, client: viser.ClientHandle | None = None) -> None:
         self.controls.refuse(reason, client)
