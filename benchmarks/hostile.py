@@ -43,6 +43,7 @@ import pathlib
 import random
 import signal
 import socket
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -57,6 +58,7 @@ import numpy as np  # noqa: E402
 from viser_client import DEFAULT_CAMERA, SUBPROTOCOL, ViserTestClient, free_port  # noqa: E402
 from websockets.sync.client import connect  # noqa: E402
 
+from hvfc_viewer.app.heap import TRIM_PERIOD  # noqa: E402
 from hvfc_viewer.app.labels import (  # noqa: E402
     CLOSE_HELP_LABEL,
     PAUSE_LABEL,
@@ -81,6 +83,10 @@ SETTLE_S = 2.0  # [s] simulated, before the battery (and before rtf counts)
 RTF_WINDOW_S = 1.2  # [s] rtf is over the last second: not counted this long after a pause
 KILL_RECORD_S = 4.0  # [s] wall time recorded before the SIGKILL
 WARM_UP = 200  # connections before the churn's RSS is read (it grows, then levels off)
+# [s] after the last browser left, before the RSS is read: the server has handed the
+# memory they freed back to the system by then (app/heap.py: at most one trim a period)
+SETTLED_S = TRIM_PERIOD + 1.0
+RSS_READINGS = 5  # their median: one reading can fall just before a trim
 
 
 class Watch:
@@ -312,17 +318,25 @@ def churn(cycles: int) -> tuple[float, int, int]:
             return json.loads(_json_line(child))
 
         settled = lambda: (s := stats())["views"] == 0 and s["clients"] == 0  # noqa: E731
+
+        def settled_rss() -> float:
+            """The median of RSS_READINGS readings, SETTLED_S after the last browser left."""
+            wait(settled, 30.0)
+            time.sleep(SETTLED_S)
+            readings = []
+            for _ in range(RSS_READINGS):
+                readings.append(stats()["rss_mb"])
+                time.sleep(0.4)
+            return statistics.median(readings)
+
         time.sleep(2.0)
         for k in range(WARM_UP):  # viser's thread pool, the encoders, the caches
             bare_visit(port, k % 4)
-        wait(settled, 30.0)
-        time.sleep(1.0)
-        before = stats()["rss_mb"]
+        before = settled_rss()
         for k in range(cycles):
             bare_visit(port, k % 4)
-        wait(settled, 30.0)
-        time.sleep(2.0)
-        after = stats()
+        after = settled_rss()
+        views_left = stats()["views"]
         child.stdin.write("quit\n")
         child.stdin.flush()
         child.wait(30)
@@ -332,7 +346,7 @@ def churn(cycles: int) -> tuple[float, int, int]:
             child.wait(10)
     err.seek(0)
     tracebacks = err.read().decode("utf-8", "replace").count("Traceback")
-    return 100.0 * (after["rss_mb"] - before) / before, after["views"], tracebacks
+    return 100.0 * (after - before) / before, views_left, tracebacks
 
 
 def _json_line(child: subprocess.Popen) -> str:
@@ -391,12 +405,8 @@ def _listening(port: int) -> bool:
 
 
 def _status_time(client: ViserTestClient) -> float | None:
-    import re
-
-    m = client.find_gui(lambda g: "**real-time factor**" in (g.get("props") or {}).get(
-        "_markdown", ""))
-    found = m and re.search(r"\*\*t\*\*\s+([0-9.]+) s", m["props"]["_markdown"])
-    return float(found.group(1)) if found else None
+    shown = client.status()
+    return shown["t"] if shown else None
 
 
 def battery(flood_n: int, cycles: int, n_clients: int, seed: int, kill: bool) -> dict:

@@ -40,7 +40,6 @@ import json
 import math
 import os
 import pathlib
-import re
 import signal
 import socket
 import subprocess
@@ -71,15 +70,12 @@ SAMPLE_S = 0.1  # [s] how often the status line is read
 UNLOGGED = ("GuiUpdateMessage", "SceneNodeUpdateMessage", "SetPositionMessage",
             "SetOrientationMessage", "SetSceneNodeVisibilityMessage",
             "SetBackgroundImageMessage", "LocalStorageGetItemRequestMessage")
-PIXEL_ERROR = re.compile(r"pixel error \*\*([0-9.]+) px\*\*")
 SAME_TARGET_PX = 0.2  # [px] the target ball's pixel is the clicked target
 STATUS_LAG_S = 0.5  # [s] of simulated time: a status this soon after p_d moved may be older
 MISSES_KEPT = 10
 OCCLUDED = "lands on the robot"  # the page's word for a click on the arm
 OCCLUDED_TRIES = 4  # rays tried for one target (as a user orbits and clicks again)
 OCCLUDED_WAIT_S = 0.3  # [s] for the page to refuse a click
-RTF = re.compile(r"RTF \*\*([0-9.]+)\*\*")
-SIM_TIME = re.compile(r"· t ([0-9.]+) s")
 SETTLE_S = 2.0  # [s] of simulated time before the first click (the loop's first second)
 
 
@@ -166,19 +162,15 @@ def status(client: ViserTestClient, camera: PinholeCamera
     """(pixel error [px], real-time factor, t [s], p_d [px]) as a user reads them: the
     first three from the status line, p_d from the target's ball (it sits where p_d's ray
     meets the surface, so the camera's pixel of it is p_d), or None."""
-    m = client.find_gui(lambda g: "pixel error" in g["props"]["_markdown"])
-    if m is None:
-        return None
-    text = m["props"]["_markdown"]
-    e, r, t = PIXEL_ERROR.search(text), RTF.search(text), SIM_TIME.search(text)
-    if e is None or r is None or t is None:
+    shown = client.status()
+    if shown is None:
         return None
     try:
         ball = client.scene_node("/target")
     except KeyError:
         return None
     p_d = camera.pixel(np.asarray(ball["position"], float))
-    return float(e.group(1)), float(r.group(1)), float(t.group(1)), p_d
+    return shown["pixel_error"], shown["rtf"], shown["t"], p_d
 
 
 def soak(minutes: float, port: int, period: float, scenario_name: str, seed: int,

@@ -49,6 +49,7 @@ Received messages are kept as dicts exactly as decoded (treat them as read-only)
 from __future__ import annotations
 
 import copy
+import re
 import socket
 import threading
 import time
@@ -72,6 +73,10 @@ Message = dict[str, Any]
 Predicate = Callable[[Message], bool]
 
 HEADER_SIZE = 16
+# The page's pinned status (app/status.py) as a user reads it: its numbers by name
+STATUS_NUMBERS = {"pixel_error": re.compile(r"pixel error \*\*([0-9.]+) px\*\*"),
+                  "rtf": re.compile(r"RTF \*\*([0-9.]+)\*\*"),
+                  "t": re.compile(r"· t ([0-9.]+) s")}
 SUBPROTOCOL = f"viser-v{viser.__version__}"
 
 # Message classes, by wire type name, taken from viser itself so they cannot drift.
@@ -507,6 +512,18 @@ class ViserTestClient:
                 except (KeyError, IndexError, TypeError):
                     pass
         return None
+
+    def status(self) -> dict[str, float] | None:
+        """The pinned status's numbers (`STATUS_NUMBERS`: pixel_error [px], rtf, t [s]), or
+        None before it shows them all (the RTF is not shown while paused)."""
+        m = self.find_gui(lambda g: "pixel error" in g["props"]["_markdown"])
+        if m is None:
+            return None
+        text = m["props"]["_markdown"]
+        found = {name: rx.search(text) for name, rx in STATUS_NUMBERS.items()}
+        if any(f is None for f in found.values()):
+            return None
+        return {name: float(f.group(1)) for name, f in found.items()}
 
     def _effective_variant(self, name: str) -> Message | None:
         # The browser's display rule: real client > real broadcast > virtual client >
