@@ -23,7 +23,9 @@ medians:
 cases per minute and one case's wall and CPU time inside a worker (`wall_s`, `cpu_s` of
 results.csv; a run is single-threaded, so cpu_s / wall_s is the share of a core it got),
 the sweep's speedup (2-worker / 1-worker cases per minute), the ceiling (series time /
-parallel time) and the sweep's efficiency: speedup / ceiling.
+parallel time) and the sweep's efficiency: speedup / ceiling, of the medians and the
+median of the repeats' own (the steadier when other work comes and goes: a repeat's
+figures share its minute's load).
 """
 
 from __future__ import annotations
@@ -152,8 +154,9 @@ def main() -> None:
     print(f"sweep speedup, 2 workers / 1 worker: {speedup:.3f}x")
     print(f"machine ceiling, two hvfc run in series / in parallel: {series:.2f} s / "
           f"{parallel:.2f} s = {ceiling:.3f}x")
-    print(f"efficiency, speedup / ceiling: {100 * speedup / ceiling:.1f} % (goal >= 90 %); "
-          f"each repeat's: {', '.join(f'{100 * e:.1f}' for e in efficiencies)} %; load at "
+    print(f"efficiency, speedup / ceiling: {100 * speedup / ceiling:.1f} % of the medians; "
+          f"{100 * statistics.median(efficiencies):.1f} % the median of the repeats' own "
+          f"({', '.join(f'{100 * e:.1f}' for e in efficiencies)} %); goal >= 90 %; load at "
           f"the end {load():.2f}")
 
 
