@@ -147,6 +147,60 @@ def test_a_machine_too_slow_runs_slower_than_real_time_and_says_so(loop, clock):
         r.stop()
 
 
+def published_rates(runner: RealtimeRunner) -> list[tuple[bool, float]]:
+    """(paused, rtf) of every publication from now on, in order."""
+    seen: list[tuple[bool, float]] = []
+    publish = runner._publish
+
+    def recording(now, lag=0.0):
+        publish(now, lag)
+        pub = runner.latest()
+        seen.append((pub.paused, pub.rtf))
+    runner._publish = recording
+    return seen
+
+
+def test_right_after_a_pause_the_rate_is_measured_from_the_resume(loop, clock):
+    """A pause shorter than a publication's period is never published as paused: the
+    first publications after it still give the rate, measured from the resume (they gave
+    0.0, as a stall would)."""
+    r = RealtimeRunner(loop)
+    r.start()
+    try:
+        clock.advance(1.5)
+        seen = published_rates(r)
+        for _ in range(5):
+            r.set_paused(True)
+            clock.advance(0.011)
+            r.set_paused(False)
+            clock.advance(0.2)
+        running = [rtf for paused, rtf in seen if not paused]
+        assert len(running) >= 5
+        assert min(running) == pytest.approx(1.0, abs=0.05), running
+    finally:
+        clock.release()
+        r.stop()
+
+
+def test_a_stall_longer_than_the_window_shows_as_the_slow_rate_it_was(loop, clock):
+    """One tick that takes 1.5 s of wall clock (longer than the RTF's window): the rate
+    published after it is the tick over those 1.5 s, not 0.0 (no estimate)."""
+    r = RealtimeRunner(loop)
+    r.start()
+    try:
+        clock.advance(1.5)
+        seen = published_rates(r)
+        clock.tick_cost = 1.5
+        clock.advance(1.5)
+        clock.tick_cost = 0.0
+        clock.advance(0.01)
+        assert seen, "nothing published after the stall"
+        assert 0.0 < seen[0][1] < 0.01, seen[:3]
+    finally:
+        clock.release()
+        r.stop()
+
+
 def test_commands_from_other_threads_apply_and_bad_ones_are_recorded(loop):
     r = RealtimeRunner(loop)
     r.start()

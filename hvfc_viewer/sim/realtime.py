@@ -287,6 +287,15 @@ class RealtimeRunner:
         if done.depth is not None:
             self._depth, self._depth_time = done.depth, order.posture.time
 
+    def _sample_rtf(self, now: float) -> None:
+        """Add (now, simulated time) to the RTF's window. The newest sample older than the
+        window is kept, so the estimate spans at least the last interval: a stall longer
+        than the window shows as the slow rate it was, not as no estimate."""
+        s = self._rtf_samples
+        s.append((now, self.loop.plant.time))
+        while len(s) > 1 and now - s[1][0] >= RTF_WINDOW:
+            s.popleft()
+
     def _rtf(self) -> float:
         s = self._rtf_samples
         if len(s) < 2 or s[-1][0] - s[0][0] <= 0:
@@ -320,9 +329,7 @@ class RealtimeRunner:
                 loop.tick()
             now = time.perf_counter()
             if now >= next_publish:
-                self._rtf_samples.append((now, loop.plant.time))
-                while self._rtf_samples and now - self._rtf_samples[0][0] > RTF_WINDOW:
-                    self._rtf_samples.popleft()
+                self._sample_rtf(now)
                 self._publish(now)
                 next_publish = now + self.publish_period
 
@@ -335,12 +342,13 @@ class RealtimeRunner:
             now = time.perf_counter()
             if self._paused:
                 loop.apply_commands()  # reset and the like still work while paused
-                self._rtf_samples.clear()
                 if now >= next_publish:
                     self._publish(now)
                     next_publish = now + self.publish_period
                 time.sleep(0.01)
                 wall0, sim0 = time.perf_counter(), loop.plant.time
+                self._rtf_samples.clear()  # the window starts again where the run resumes
+                self._rtf_samples.append((wall0, sim0))
                 continue
             if loop.plant.time < sim0 - 1e-9:  # a reset moved simulated time back
                 wall0, sim0 = now, loop.plant.time
@@ -360,9 +368,7 @@ class RealtimeRunner:
                 wall0 = now - (loop.plant.time - sim0)
                 last_drop = now
             self._behind = now - last_drop < RTF_WINDOW
-            self._rtf_samples.append((now, loop.plant.time))
-            while self._rtf_samples and now - self._rtf_samples[0][0] > RTF_WINDOW:
-                self._rtf_samples.popleft()
+            self._sample_rtf(now)
             if now >= next_publish:
                 self._publish(now, lag if self.realtime else 0.0)
                 next_publish = now + self.publish_period
