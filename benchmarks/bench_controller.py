@@ -14,6 +14,8 @@ Times, on the default scenario's state 3 s into the run (the tool pressing on th
   (e'') `robot.terms` and the controller's whole Python step (`Controller.step`)
   (e''') the compiled call of the loop's simulated tick (`compiled.simulated_step`: F_e off
       the plant's wrist sensor, the row's truth, then (e')'s step), after `robot.terms`
+  (h) a peer: an operational-space loop body with mjctrl's math on the same Panda and
+      state (peer_opspace.py), and how many times (e') it takes
   (g) the headless tick (`Loop.tick`, projected vision, pressing, no log) against its floor:
       mj_step in contact (its state put back after each step, as bench_rig.py does), the
       raw Pinocchio calls (a) and the compiled call of (e''') without `robot.terms`; the
@@ -44,17 +46,20 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
 import pinocchio as pin  # noqa: E402
+from peer_opspace import OpSpaceBody  # noqa: E402
 
 from hvfc_viewer.control.compiled import controller_step, simulated_step  # noqa: E402
 from hvfc_viewer.control.law import Measurements, References, desired_force, hvfc  # noqa: E402
 from hvfc_viewer.paths import ASSETS_DIR  # noqa: E402
+from hvfc_viewer.rig.world import TOOL_SITE  # noqa: E402
 from hvfc_viewer.sim.loop import Loop  # noqa: E402
 from hvfc_viewer.sim.runner import run  # noqa: E402
 from hvfc_viewer.sim.scenario import load_scenario  # noqa: E402
 
 DEFAULT = ASSETS_DIR / "scenarios" / "default.toml"
 LWA = pin.LOCAL_WORLD_ALIGNED
-TARGETS = {"step_us": 25.0, "ratio": 4.0, "rtf_project": 15.0, "rtf_render": 2.5}
+TARGETS = {"step_us": 25.0, "ratio": 4.0, "loop_ratio": 2.0, "peer_speedup": 3.0,
+           "rtf_project": 15.0, "rtf_render": 2.5}
 
 
 def raw_pinocchio(m, d, f, q, dq) -> None:
@@ -65,6 +70,12 @@ def raw_pinocchio(m, d, f, q, dq) -> None:
     pin.updateFramePlacement(m, d, f)
     pin.getFrameJacobian(m, d, f, LWA)
     pin.getFrameJacobianTimeVariation(m, d, f, LWA)
+
+
+def _site_quat(data, site_id: int) -> np.ndarray:
+    quat = np.zeros(4)
+    mujoco.mju_mat2Quat(quat, data.site_xmat[site_id])
+    return quat
 
 
 def per_call_us(fns: dict, reps: int, batch: int, warmup: int = 200) -> dict[str, float]:
@@ -158,6 +169,11 @@ def main() -> None:
         qc.qpos[:] = q_c
         qc.qvel[:] = 0.0
 
+    peer_data = copy.copy(plant.data)  # the pressing state, as MuJoCo's last step left it
+    tip = plant.tool_position()
+    peer = OpSpaceBody(md, peer_data, TOOL_SITE, tip + np.array([0.05, 0.0, 0.0]),
+                       _site_quat(peer_data, md.site(TOOL_SITE).id), ticking.q_d)
+
     def controller_step_python():
         c.step(0.0, robot.terms(q, dq), q, dq, meas.p, True, meas.F_e, meas.tau_e, ref.p_d,
                still, row)
@@ -175,6 +191,7 @@ def main() -> None:
         "z": lambda: simulated(terms),
         "mj": contact_step,
         "tick": ticking.tick,
+        "peer": peer,
     }, args.reps, args.batch)
     c.restore_state(saved)
     a, b, c, g, e, lp = (us[k] for k in "abcdel")
@@ -194,11 +211,17 @@ def main() -> None:
     print(f"      ratio e / a                  {e / a:7.2f}         (<= {TARGETS['ratio']:g})")
     print(f"  (e') the loop's step             {lp:7.2f} {lp / r:6.1f}  "
           f"(<= {TARGETS['step_us']:g} us)")
-    print(f"      ratio e' / a                 {lp / a:7.2f}         (<= {TARGETS['ratio']:g})")
+    print(f"      ratio e' / a                 {lp / a:7.2f}         "
+          f"(<= {TARGETS['loop_ratio']:g})")
     sp = us["s"]
     print(f"  (e'') Controller.step            {sp:7.2f} {sp / r:6.1f}")
     y = us["y"]
     print(f"  (e''') the simulated tick's call {y:7.2f} {y / r:6.1f}")
+    h = us["peer"]
+    print(f"  (h) an operational-space loop    {h:7.2f} {h / r:6.1f}  "
+          f"body (mjctrl's math: peer_opspace.py)")
+    print(f"      ratio h / e'                 {h / lp:7.2f}         "
+          f"(>= {TARGETS['peer_speedup']:g})")
     tick_us, floor = us["tick"], us["mj"] + a + us["z"]
     print(f"  (g) the headless tick            {tick_us:7.2f} {tick_us / r:6.1f}  "
           f"{1e3 / tick_us:5.1f}x real time")
