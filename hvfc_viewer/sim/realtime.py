@@ -6,20 +6,18 @@ start of the next tick, and read `latest()`: an immutable `Published` record the
 replaces about 30 times a second. The runner never waits for its readers.
 
 Display frames: the camera frame a page shows is rendered when a reader has asked for one
-(`want_frame`), at the next publication, so that the loop renders no more frames than the
-pages take (vision may read a small window only), at the largest resolution asked for
-since the last one (a reader that draws it small asks for 1/2 of it). A reader that draws
-the 3D overlays into the image (a camera view) asks for its depth image too, at
-1/DEPTH_SCALE of its resolution, rendered again when it is DEPTH_MAX_AGE old. They are
-rendered on a thread of their own (`display_frames`), from a copy of the posture, while
-the loop ticks on; a frame comes with the loop's state at its moment
-(`Published.image_snapshot`: what its marks show). While the loop is more than
-FRAME_MAX_LAG behind wall-clock time, a wanted frame waits for a later publication (the
-pages then get fewer images, the loop keeps real time).
+(`want_frame`), at the next publication, so that no more frames are rendered than the
+pages take, at the largest resolution asked for since the last one (a reader that draws
+it small asks for 1/2 of it). A reader that draws the 3D overlays into the image (a
+camera view) asks for its depth image too, at 1/DEPTH_SCALE of its resolution, rendered
+again when it is DEPTH_MAX_AGE old. They are rendered on a thread of their own
+(`display_frames`), from a copy of the posture, while the loop ticks on; a frame comes
+with the loop's state at its moment (`Published.image_snapshot`: what its marks show).
+While the loop is more than FRAME_MAX_LAG behind wall-clock time, a wanted frame waits
+for a later publication (the pages then get fewer images, the loop keeps real time).
 
-Pacing: simulated time follows wall-clock time. When the machine cannot keep up, the
-runner drops the deficit (it runs slower than real time instead of bursting to catch up)
-and says so in `Published.behind`.
+Pacing: simulated time follows wall-clock time. A machine that cannot keep up drops the
+deficit (it runs slower than real time instead of bursting) and says so (`behind`).
 
 A real robot (the loop's `rig`) paces itself: its read() blocks until its next control
 tick, so the runner never sleeps between ticks; while paused it goes on with
@@ -288,9 +286,8 @@ class RealtimeRunner:
             self._depth, self._depth_time = done.depth, order.posture.time
 
     def _sample_rtf(self, now: float) -> None:
-        """Add (now, simulated time) to the RTF's window. The newest sample older than the
-        window is kept, so the estimate spans at least the last interval: a stall longer
-        than the window shows as the slow rate it was, not as no estimate."""
+        """(now, simulated time) into the RTF's window, which keeps its newest sample older
+        than itself: a stall longer than the window shows as its slow rate, not as none."""
         s = self._rtf_samples
         s.append((now, self.loop.plant.time))
         while len(s) > 1 and now - s[1][0] >= RTF_WINDOW:
