@@ -10,17 +10,20 @@ skips the (case, law) pairs already in the file.
 
 The process engine's workers (`sweep_pool.WorkerPool`) can be started first: the command
 starts them before it reads the spec, so that their imports overlap the parent's; each
-runs case after case (no per-case import). The figures are drawn after the runs, or not
-at all (`figures=False`).
+runs case after case (no per-case import). The figures are drawn after the runs (matplotlib
+imported on a thread meanwhile), or not at all (`figures=False`).
 """
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import dataclasses
+import importlib
 import os
 import pathlib
 import sys
+import threading
 import time
 from collections.abc import Callable, Iterable
 
@@ -109,6 +112,22 @@ def case_result(case_spec: dict, measure: Callable[[dict], dict]) -> dict:
 
 
 # -- engines ------------------------------------------------------------------------------
+FIGURE_MODULES = ("matplotlib.figure", "matplotlib.backends.backend_agg")  # 0.4 s here
+
+
+def _import_meanwhile(modules: Iterable[str]) -> threading.Thread:
+    """Import `modules` on a thread of their own, started as the runs start: the parent only
+    waits for rows then, so that the figures drawn after the runs do not wait for them."""
+    def load() -> None:
+        with contextlib.suppress(ImportError):  # drawing raises it again, and says why
+            for name in modules:
+                importlib.import_module(name)
+
+    thread = threading.Thread(target=load, name="import-figures", daemon=True)
+    thread.start()
+    return thread
+
+
 def _run_process(specs: list[dict], pool: WorkerPool | None, workers: int,
                  on_row: Callable[[dict], None], run: Callable[[dict], dict] = run_case) -> None:
     """On `pool`, or on a pool of `workers` started here and closed after."""
@@ -323,6 +342,7 @@ def run_sweep(spec: SweepSpec, out: str | pathlib.Path, workers: int | None = No
         if bar is not None:
             bar.step(row)
 
+    meanwhile = _import_meanwhile(FIGURE_MODULES) if figures and todo else None
     if todo:
         if engine == "process":
             _run_process(todo, pool, workers, on_row, run)
@@ -331,6 +351,8 @@ def run_sweep(spec: SweepSpec, out: str | pathlib.Path, workers: int | None = No
     rows = results.finish()
     wall = time.perf_counter() - t0
     errors = sum(1 for r in rows if r["error"])
+    if meanwhile is not None:
+        meanwhile.join()
     drawn = write_figures(spec, rows, out) if figures else []
     write_summary(spec, rows, out, drawn, ran=len(todo), wall_s=wall, engine=where)
     return SweepResult(rows=rows, ran=len(todo), errors=errors, refused=len(refused), out=out,
