@@ -137,11 +137,11 @@ class App:
 
     # -- life cycle ----------------------------------------------------------------------
     def start(self) -> App:
+        freeze_startup_heap()  # before the loop runs: a full collection holds the GIL ~70 ms
         self.runner.start()
         self._publisher = threading.Thread(target=self._publish_loop, name="hvfc-publisher",
                                            daemon=True)
         self._publisher.start()
-        freeze_startup_heap()
         return self
 
     def stop(self) -> None:
