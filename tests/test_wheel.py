@@ -32,23 +32,31 @@ def _read_only(site_packages: pathlib.Path, cmd: list[str]) -> list[str]:
     return cmd
 
 
-def install_and_run(work: pathlib.Path) -> dict:
+def _at_lowest_priority(cmd: list[str], **kwargs) -> subprocess.CompletedProcess:
+    """`subprocess.run(cmd)` under `nice -n 19` (where the system has it)."""
+    prefix = ["nice", "-n", "19"] if shutil.which("nice") else []
+    return subprocess.run([*prefix, *cmd], **kwargs)
+
+
+def install_and_run(work: pathlib.Path, background: bool = False) -> dict:
     """Build the wheel and the sdist into `work`, install the wheel into a fresh venv there,
     and run `hvfc` from a folder that is not the checkout, site-packages read-only: what
-    each step gave, for the test to judge (a step that fails ends it early)."""
+    each step gave, for the test to judge (a step that fails ends it early). `background`:
+    each step at the lowest CPU priority (`nice`), so that the tests running beside it
+    (a robot's 1 kHz loop among them) keep the cores they need."""
+    run = _at_lowest_priority if background else subprocess.run
     out: dict = {}
     dist = work / "dist"
-    out["build"] = subprocess.run([sys.executable, "-m", "build", "--outdir", str(dist),
-                                   str(ROOT)], capture_output=True, text=True, timeout=600)
+    out["build"] = run([sys.executable, "-m", "build", "--outdir", str(dist), str(ROOT)],
+                       capture_output=True, text=True, timeout=600)
     if out["build"].returncode != 0:
         return out
     out["wheels"], out["sdists"] = list(dist.glob("hvfc_viewer-*.whl")), list(
         dist.glob("hvfc_viewer-*.tar.gz"))
     venv = work / "venv"
-    subprocess.run([sys.executable, "-m", "venv", str(venv)], check=True, timeout=120)
-    out["pip"] = subprocess.run([str(venv / "bin" / "pip"), "install", "-q",
-                                 str(out["wheels"][0])], capture_output=True, text=True,
-                                timeout=1200)
+    run([sys.executable, "-m", "venv", str(venv)], check=True, timeout=120)
+    out["pip"] = run([str(venv / "bin" / "pip"), "install", "-q", str(out["wheels"][0])],
+                     capture_output=True, text=True, timeout=1200)
     if out["pip"].returncode != 0:
         return out
     site = out["site"] = next((venv / "lib").glob("python3*/site-packages"))
@@ -62,8 +70,8 @@ def install_and_run(work: pathlib.Path) -> dict:
     out["pycache_nbi"] = list((site / "hvfc_viewer" / "control").glob("__pycache__/*.nbi"))
     for name, args in (("run", ("run", "default", "--vision", "project", "--duration", "1")),
                        ("scenarios", ("scenarios",)), ("version", ("--version",))):
-        out[name] = subprocess.run(_read_only(site, [hvfc, *args]), cwd=elsewhere, env=env,
-                                   capture_output=True, text=True, timeout=600)
+        out[name] = run(_read_only(site, [hvfc, *args]), cwd=elsewhere, env=env,
+                        capture_output=True, text=True, timeout=600)
     return out
 
 
@@ -77,7 +85,8 @@ def start_in_background() -> None:
     if not _background:
         work = pathlib.Path(tempfile.mkdtemp(prefix="hvfc-wheel-"))
         pool = concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="hvfc-wheel")
-        _background.update(work=work, pool=pool, future=pool.submit(install_and_run, work))
+        _background.update(work=work, pool=pool,
+                           future=pool.submit(install_and_run, work, background=True))
 
 
 def finish_background() -> None:
