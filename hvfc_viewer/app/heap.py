@@ -54,6 +54,7 @@ class MemoryTrim:
         self._wanted = threading.Event()
         self._stopped = threading.Event()
         self._thread: threading.Thread | None = None
+        self._starting = threading.Lock()  # (browsers leave on several of viser's threads)
         self.trims = 0  # trims done
 
     @property
@@ -65,10 +66,11 @@ class MemoryTrim:
         """Ask for a trim (a browser has left); requests within a period make one trim."""
         if not self.can_trim or self._stopped.is_set():
             return
-        if self._thread is None:
-            self._thread = threading.Thread(target=self._run, name="hvfc-memory-trim",
-                                            daemon=True)
-            self._thread.start()
+        with self._starting:
+            if self._thread is None:
+                self._thread = threading.Thread(target=self._run, name="hvfc-memory-trim",
+                                                daemon=True)
+                self._thread.start()
         self._wanted.set()
 
     def _run(self) -> None:
@@ -84,6 +86,7 @@ class MemoryTrim:
 
     def stop(self) -> None:
         self._stopped.set()
-        if self._thread is not None:
-            self._thread.join(2.0)
-            self._thread = None
+        with self._starting:
+            thread, self._thread = self._thread, None
+        if thread is not None:
+            thread.join(2.0)
